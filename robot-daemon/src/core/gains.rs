@@ -1,0 +1,98 @@
+//! Impedance gains and actuator limits.
+
+use serde::{Deserialize, Serialize};
+
+/// Gains of the virtual impedance (eq 12–19), shared by every avoidance
+/// method so that methods are compared on equal terms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gains {
+    /// K_r, spring between the robot and the reference point (N/m).
+    pub k_r: f64,
+    /// D_r, damper between the robot and the reference point (N·s/m).
+    pub d_r: f64,
+    /// K_o, spring between the robot and an obstacle (N/m).
+    pub k_o: f64,
+    /// D_o, damper between the robot and an obstacle (N·s/m).
+    pub d_o: f64,
+    /// M_s, virtual mass: the rigidity of the trajectory, not the robot's mass (kg).
+    pub m_s: f64,
+    /// ρ_o, distance from the robot centre inside which an obstacle repels (m).
+    pub rho_o: f64,
+}
+
+impl Gains {
+    /// The seed's simulation gains (Figs. 11, 12, 14): K_r=2, D_r=10, K_o=15,
+    /// D_o=15, M_s=10. The seed gives ρ_o only as "the measurable range of
+    /// an ultrasonic sensor", which would make every wall in the building
+    /// repel; 0.5 m (0.3 m of clearance for a 0.2 m robot) stops a robot at
+    /// the seed's 0.15 m/s with room to spare (the operator's pull D_r·V_d =
+    /// 1.5 N balances the spring 0.1 m inside ρ_o) and still lets it through
+    /// the Fig. 11 channel.
+    pub const SEED_SIMULATION: Gains = Gains {
+        k_r: 2.0,
+        d_r: 10.0,
+        k_o: 15.0,
+        d_o: 15.0,
+        m_s: 10.0,
+        rho_o: 0.5,
+    };
+
+    /// The seed's experiment gains (Fig. 18): K_r=2, D_r=10, K_o=4, D_o=10, M_s=10.
+    pub const SEED_EXPERIMENT: Gains = Gains {
+        k_o: 4.0,
+        d_o: 10.0,
+        ..Gains::SEED_SIMULATION
+    };
+
+    /// Checks that every gain is finite and has the sign the model needs.
+    pub fn validate(&self) -> Result<(), InvalidGain> {
+        let named = [
+            ("k_r", self.k_r),
+            ("d_r", self.d_r),
+            ("k_o", self.k_o),
+            ("d_o", self.d_o),
+            ("m_s", self.m_s),
+            ("rho_o", self.rho_o),
+        ];
+        for (name, value) in named {
+            if !value.is_finite() || value < 0.0 {
+                return Err(InvalidGain { name, value });
+            }
+        }
+        if self.m_s <= 0.0 {
+            return Err(InvalidGain {
+                name: "m_s",
+                value: self.m_s,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A gain that is not finite, negative, or (for the mass) zero.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("gain `{name}` = {value} must be finite and non-negative (m_s positive)")]
+pub struct InvalidGain {
+    /// Which gain.
+    pub name: &'static str,
+    /// Its rejected value.
+    pub value: f64,
+}
+
+/// What the base may do, enforced in the servo whatever the planner asks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Largest forward or backward speed |u| (m/s).
+    pub max_speed_mps: f64,
+    /// Largest change of u per second (m/s²), speeding up or braking.
+    pub max_accel_mps2: f64,
+    /// Largest turn rate |ω| (rad/s).
+    pub max_turn_rate_rps: f64,
+    /// Largest change of ω per second (rad/s²).
+    pub max_turn_accel_rps2: f64,
+    /// Largest speed of either wheel (m/s); both are scaled together, so the
+    /// path's curvature is kept.
+    pub max_wheel_speed_mps: f64,
+}

@@ -1,0 +1,168 @@
+//! The sonar ring as the control core sees it: where each transducer points,
+//! which readings are echoes, and a filter against single-scan glitches.
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+/// Geometry and range limits of a ring of transducers spaced evenly around
+/// the robot, transducer 0 looking along the heading, numbered
+/// counter-clockwise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SonarLayout {
+    /// Number of transducers (16 on the seed's robot).
+    pub count: usize,
+    /// Distance of each transducer from the robot centre (m).
+    pub mount_radius_m: f64,
+    /// Shortest range the sensor reports (m).
+    pub min_range_m: f64,
+    /// The range a sensor reports when it hears no echo (m).
+    pub max_range_m: f64,
+}
+
+impl Default for SonarLayout {
+    /// The seed's ring: 16 Polaroid 6500 transducers every 22.5°.
+    fn default() -> Self {
+        SonarLayout {
+            count: 16,
+            mount_radius_m: 0.2,
+            min_range_m: 0.15,
+            max_range_m: 10.7,
+        }
+    }
+}
+
+/// A reading that is an echo, placed in the robot frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Echo {
+    /// Index of the transducer that heard it.
+    pub sensor: usize,
+    /// The echo point, from the robot centre, on the transducer's axis (the
+    /// sonar cannot tell where in its cone the echo came from).
+    pub point: Vector2<f64>,
+}
+
+impl Echo {
+    /// Distance from the robot centre to the echo point.
+    pub fn distance(&self) -> f64 {
+        self.point.norm()
+    }
+}
+
+impl SonarLayout {
+    /// Angle between adjacent transducers (rad).
+    pub fn spacing(&self) -> f64 {
+        std::f64::consts::TAU / self.count as f64
+    }
+
+    /// Bearing of transducer `k` in the robot frame (rad, CCW from heading).
+    pub fn bearing(&self, k: usize) -> f64 {
+        self.spacing() * k as f64
+    }
+
+    /// Unit vector along transducer `k`'s axis in the robot frame.
+    pub fn axis(&self, k: usize) -> Vector2<f64> {
+        let b = self.bearing(k);
+        Vector2::new(b.cos(), b.sin())
+    }
+
+    /// The echo heard by transducer `k`, or `None` for "no echo" and for
+    /// readings that are not a finite number inside the sensor's range.
+    pub fn echo(&self, k: usize, range: f64) -> Option<Echo> {
+        // A reading within a centimetre of max range is the sensor's "nothing
+        // heard"; treating it as an obstacle would repel from empty space.
+        let heard = range.is_finite() && range >= self.min_range_m && range < self.max_range_m - 0.01;
+        heard.then(|| Echo {
+            sensor: k,
+            point: self.axis(k) * (self.mount_radius_m + range),
+        })
+    }
+
+    /// Every echo of a scan, indexed by transducer. Readings beyond the
+    /// layout's count are ignored; missing ones count as no echo.
+    pub fn echoes(&self, ranges: &[f64]) -> Vec<Option<Echo>> {
+        (0..self.count)
+            .map(|k| ranges.get(k).and_then(|&r| self.echo(k, r)))
+            .collect()
+    }
+}
+
+/// Median of the last three scans, per transducer.
+///
+/// Sonar rings throw single wrong readings (specular multipath, cross-talk,
+/// noise spikes). One such reading at 0.3 m would kick the robot with a
+/// full-strength spring for a whole DAP period; a three-sample median drops
+/// any glitch that lasts one scan at the price of one scan of latency. Every
+/// avoidance method gets the same filtered scan.
+#[derive(Debug, Clone, Default)]
+pub struct MedianFilter {
+    history: Vec<[f64; 3]>,
+}
+
+impl MedianFilter {
+    /// Feeds one scan and returns the filtered one. The first scan fills
+    /// the history, so it passes through unchanged.
+    pub fn apply(&mut self, ranges: &[f64]) -> Vec<f64> {
+        if self.history.len() != ranges.len() {
+            self.history = ranges.iter().map(|&r| [r; 3]).collect();
+        }
+        self.history
+            .iter_mut()
+            .zip(ranges)
+            .map(|(h, &r)| {
+                *h = [h[1], h[2], r];
+                median3(h[0], h[1], h[2])
+            })
+            .collect()
+    }
+
+    /// Forgets the history, e.g. after the sensor was restarted.
+    pub fn reset(&mut self) {
+        self.history.clear();
+    }
+}
+
+/// Median of three numbers; a NaN input sorts last, so one NaN never wins.
+fn median3(a: f64, b: f64, c: f64) -> f64 {
+    let mut v = [a, b, c];
+    v.sort_by(|x, y| x.total_cmp(y));
+    v[1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn echo_points_lie_on_the_axis_beyond_the_mount() {
+        let layout = SonarLayout::default();
+        let e = layout.echo(4, 1.0).expect("1 m is an echo");
+        // Transducer 4 of 16 looks left (90°): point (0, 1.2).
+        assert!((e.point - Vector2::new(0.0, 1.2)).norm() < 1e-12);
+        assert!((e.distance() - 1.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn max_range_nan_and_too_short_are_no_echo() {
+        let layout = SonarLayout::default();
+        assert!(layout.echo(0, 10.7).is_none());
+        assert!(layout.echo(0, f64::NAN).is_none());
+        assert!(layout.echo(0, f64::INFINITY).is_none());
+        assert!(layout.echo(0, 0.05).is_none());
+        assert_eq!(layout.echoes(&[1.0, 2.0]).iter().flatten().count(), 2);
+    }
+
+    #[test]
+    fn median_drops_a_one_scan_glitch() {
+        let mut f = MedianFilter::default();
+        assert_eq!(f.apply(&[2.0]), vec![2.0]);
+        assert_eq!(f.apply(&[0.3]), vec![2.0]);
+        assert_eq!(f.apply(&[2.0]), vec![2.0]);
+        assert_eq!(f.apply(&[2.0]), vec![2.0]);
+        // A lasting change comes through one scan late.
+        assert_eq!(f.apply(&[1.0]), vec![2.0]);
+        assert_eq!(f.apply(&[1.0]), vec![1.0]);
+        // NaN never wins.
+        assert_eq!(f.apply(&[f64::NAN]), vec![1.0]);
+    }
+}

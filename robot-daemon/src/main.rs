@@ -1,0 +1,254 @@
+//! The `robot-daemon` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use robot_daemon::core::avoidance::METHODS;
+use robot_daemon::core::profile::Profile;
+use robot_daemon::simulate::{self, SimConfig, SimOutcome};
+use sim_robot::scenario::Scenario;
+
+#[derive(Parser)]
+#[command(version, about = "The robot side of force-reflective teleoperation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in closed loop on a virtual clock and print its metrics as JSON.
+    Simulate(SimulateArgs),
+    /// Run every scenario in a folder with every method and print Markdown tables.
+    Compare(CompareArgs),
+}
+
+#[derive(clap::Args)]
+struct SimulateArgs {
+    /// Scenario file (TOML), e.g. sim-robot/scenarios/fig11.toml.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Avoidance method.
+    #[arg(long, default_value = METHODS[0], value_parser = clap::builder::PossibleValuesParser::new(METHODS))]
+    method: String,
+    /// Loop periods, gains and limits.
+    #[arg(long, default_value = Profile::NAMES[0], value_parser = clap::builder::PossibleValuesParser::new(Profile::NAMES))]
+    profile: String,
+    /// Noise seed (overrides the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Scripted operator speed in m/s (overrides the scenario's).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Write one CSV row per servo period here.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Write an SVG of the run here.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct CompareArgs {
+    /// Folder of scenario files.
+    #[arg(long, default_value = "sim-robot/scenarios")]
+    scenarios: PathBuf,
+    /// Seeds per cell: 1..=N.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Operator speeds (m/s) for the arrivals table.
+    #[arg(long, value_delimiter = ',', default_value = "0.15,0.3,0.6,1.0")]
+    speeds: Vec<f64>,
+    /// Loop periods, gains and limits.
+    #[arg(long, default_value = Profile::NAMES[0], value_parser = clap::builder::PossibleValuesParser::new(Profile::NAMES))]
+    profile: String,
+    /// Write SVGs of fig11, fig12 and fig14 for every method (seed 1) here.
+    #[arg(long)]
+    plots: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(args) => simulate_command(&args),
+        Command::Compare(args) => compare_command(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Input(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Other(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Bad input (exit code 2) or anything else (exit code 1).
+enum Failure {
+    Input(anyhow::Error),
+    Other(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Other(e)
+    }
+}
+
+fn load(path: &Path) -> Result<Scenario, Failure> {
+    Scenario::load(path).map_err(|e| Failure::Input(e.into()))
+}
+
+fn run_timed(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, Failure> {
+    let started = Instant::now();
+    let mut outcome = simulate::run(scenario, config).map_err(|e| Failure::Input(e.into()))?;
+    outcome.report.wall_time_ms = started.elapsed().as_secs_f64() * 1e3;
+    Ok(outcome)
+}
+
+fn simulate_command(args: &SimulateArgs) -> Result<(), Failure> {
+    let scenario = load(&args.scenario)?;
+    let config = SimConfig {
+        method: args.method.clone(),
+        profile: Profile::by_name(&args.profile).map_err(|e| Failure::Input(e.into()))?,
+        seed: args.seed,
+        speed_mps: args.speed,
+    };
+    let outcome = run_timed(&scenario, &config)?;
+    if let Some(path) = &args.trace {
+        write_trace(path, &outcome)?;
+    }
+    if let Some(path) = &args.plot {
+        write_plot(path, &scenario, &outcome)?;
+    }
+    let json = serde_json::to_string_pretty(&outcome.report).context("encoding the report")?;
+    println!("{json}");
+    Ok(())
+}
+
+fn write_trace(path: &Path, outcome: &SimOutcome) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("creating trace file {}", path.display()))?;
+    for row in &outcome.trace {
+        w.serialize(row).with_context(|| format!("writing trace file {}", path.display()))?;
+    }
+    w.flush().with_context(|| format!("writing trace file {}", path.display()))?;
+    Ok(())
+}
+
+fn write_plot(path: &Path, scenario: &Scenario, outcome: &SimOutcome) -> anyhow::Result<()> {
+    let svg = simulate::plot_svg(scenario, outcome, 2.0).context("drawing the plot")?;
+    std::fs::write(path, svg).with_context(|| format!("writing plot {}", path.display()))
+}
+
+fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
+    let profile = Profile::by_name(&args.profile).map_err(|e| Failure::Input(e.into()))?;
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&args.scenarios)
+        .with_context(|| format!("reading scenario folder {}", args.scenarios.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    let scenarios = paths.iter().map(|p| load(p)).collect::<Result<Vec<_>, _>>()?;
+    let seeds: Vec<u64> = (1..=args.seeds.max(1)).collect();
+    let config = |method: &str, seed: u64, speed: Option<f64>| SimConfig {
+        method: method.to_owned(),
+        profile: profile.clone(),
+        seed: Some(seed),
+        speed_mps: speed,
+    };
+
+    println!(
+        "Profile `{}`, scenario speeds, seeds 1..={}: medians over seeds; `arrived` counts runs that reached the goal with no collision.\n",
+        profile.name,
+        seeds.len()
+    );
+    println!("| scenario | method | arrived | collisions | min clearance (m) | time to goal (s) | path (m) | tracking RMSE (m) | stalled | oscillation (/m) | max F_b (N) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for (path, scenario) in paths.iter().zip(&scenarios) {
+        for method in METHODS {
+            let runs = seeds
+                .iter()
+                .map(|&s| run_timed(scenario, &config(method, s, None)).map(|o| o.report))
+                .collect::<Result<Vec<_>, _>>()?;
+            let arrived = runs.iter().filter(|r| r.reached_goal && r.collisions == 0).count();
+            let med = |f: &dyn Fn(&simulate::SimReport) -> f64| median(runs.iter().map(f).collect());
+            let time = median(runs.iter().filter_map(|r| r.time_to_goal_s).collect());
+            println!(
+                "| {} | {} | {}/{} | {} | {:.3} | {} | {:.2} | {:.3} | {}/{} | {:.2} | {:.1} |",
+                path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
+                method,
+                arrived,
+                runs.len(),
+                runs.iter().map(|r| r.collisions).sum::<u32>(),
+                med(&|r| r.min_clearance_m),
+                if time.is_nan() { "—".to_owned() } else { format!("{time:.1}") },
+                med(&|r| r.path_length_m),
+                med(&|r| r.tracking_rmse_m),
+                runs.iter().filter(|r| r.stalled).count(),
+                runs.len(),
+                med(&|r| r.oscillation_index),
+                med(&|r| r.max_feedback_force),
+            );
+        }
+    }
+
+    println!(
+        "\nCollision-free arrivals over every scenario × {} seeds, by operator speed (profile `{}`):\n",
+        seeds.len(),
+        profile.name
+    );
+    let header: Vec<String> = args.speeds.iter().map(|s| format!("{s} m/s")).collect();
+    println!("| method | {} |", header.join(" | "));
+    println!("|---|{}", "---|".repeat(args.speeds.len()));
+    for method in METHODS {
+        let mut cells = Vec::new();
+        for &speed in &args.speeds {
+            let mut ok = 0;
+            let mut total = 0;
+            for scenario in &scenarios {
+                for &s in &seeds {
+                    let r = run_timed(scenario, &config(method, s, Some(speed)))?.report;
+                    total += 1;
+                    ok += usize::from(r.reached_goal && r.collisions == 0);
+                }
+            }
+            cells.push(format!("{ok}/{total}"));
+        }
+        println!("| {method} | {} |", cells.join(" | "));
+    }
+
+    if let Some(dir) = &args.plots {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for (path, scenario) in paths.iter().zip(&scenarios) {
+            let stem = path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            if !["fig11", "fig12", "fig14"].contains(&stem.as_str()) {
+                continue;
+            }
+            for method in METHODS {
+                let outcome = run_timed(scenario, &config(method, 1, None))?;
+                write_plot(&dir.join(format!("{stem}-{method}.svg")), scenario, &outcome)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The median, NaN for no values.
+fn median(mut values: Vec<f64>) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.sort_by(|a, b| a.total_cmp(b));
+    let mid = values.len() / 2;
+    if values.len() % 2 == 1 {
+        values[mid]
+    } else {
+        (values[mid - 1] + values[mid]) / 2.0
+    }
+}

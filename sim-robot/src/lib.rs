@@ -1,0 +1,24 @@
+//! Simulated robot backend: a 2D world of static and moving obstacles, a
+//! sonar ring that is as unreliable as the real Polaroid 6500 ring, a
+//! differential-drive plant with slip and encoder noise, scenario files, a
+//! scripted operator and SVG trajectory plots.
+//!
+//! Everything here is a pure core: time is an argument and all randomness
+//! comes from `ChaCha8Rng` seeded by the caller, so a scenario gives the same
+//! numbers on every run.
+
+pub mod geometry;
+pub mod operator;
+pub mod plant;
+pub mod plot;
+pub mod scenario;
+pub mod sonar;
+pub mod world;
+
+pub use geometry::Shape;
+pub use operator::{ScriptedOperator, distance_to_polyline};
+pub use plant::{DiffDrive, PlantConfig};
+pub use plot::{PlotError, TrajectoryPlot};
+pub use scenario::{GainOverrides, OperatorSpec, RobotSpec, Scenario, ScenarioError};
+pub use sonar::{SonarConfig, SonarRing};
+pub use world::{Motion, Obstacle, World};

@@ -1,0 +1,330 @@
+//! SVG plot of a run, in the style of the seed's Fig. 11/12/14: obstacles,
+//! the operator's route, the robot's path with its disc every k steps,
+//! collision vectors and contacts. Metres on both axes at the same scale.
+//!
+//! Text uses plotters' built-in font handling (no `ttf` feature), which
+//! writes SVG `<text>` elements and leaves glyphs to the viewer.
+
+use nalgebra::{Point2, Vector2};
+use plotters::prelude::*;
+
+use crate::geometry::Shape;
+
+/// Plot area size limit in pixels (the longer axis fills it).
+const MAX_PLOT_W: f64 = 800.0;
+const MAX_PLOT_H: f64 = 700.0;
+/// Pixels around the plot area: title, margins, axis labels.
+const TITLE_H: u32 = 30;
+const MARGIN: u32 = 10;
+const X_LABEL_H: u32 = 40;
+const Y_LABEL_W: u32 = 55;
+/// Empty border around the data, metres.
+const DATA_MARGIN_M: f64 = 0.5;
+
+const OBSTACLE_FILL: RGBColor = RGBColor(190, 190, 190);
+const OBSTACLE_EDGE: RGBColor = RGBColor(110, 110, 110);
+const ROUTE: RGBColor = RGBColor(60, 60, 60);
+const PATH: RGBColor = RGBColor(30, 90, 220);
+const DISC: RGBColor = RGBColor(120, 150, 230);
+const VECTOR: RGBColor = RGBColor(245, 140, 20);
+const MOVING: RGBColor = RGBColor(150, 60, 160);
+
+/// Plotting failed (a backend drawing error).
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// plotters reported an error while drawing.
+    #[error("drawing the plot failed: {0}")]
+    Draw(String),
+}
+
+fn draw_err<E: std::fmt::Display>(e: E) -> PlotError {
+    PlotError::Draw(e.to_string())
+}
+
+/// Everything to draw for one run.
+#[derive(Debug, Clone)]
+pub struct TrajectoryPlot<'a> {
+    /// Title above the plot.
+    pub title: String,
+    /// Obstacles at their start positions (grey, filled).
+    pub shapes: Vec<Shape>,
+    /// Traces of moving obstacles (dashed).
+    pub moving_paths: Vec<Vec<Point2<f64>>>,
+    /// The operator's reference polyline (dashed); its last point is the goal.
+    pub route: &'a [Point2<f64>],
+    /// Robot centre trajectory (blue); its first point is the start.
+    pub path: &'a [Point2<f64>],
+    /// Robot disc every k steps (centre, radius): the seed's small circles.
+    pub discs: &'a [(Point2<f64>, f64)],
+    /// Collision vectors: base point (echo or obstacle point) and the vector
+    /// from it to the robot centre (orange arrows).
+    pub vectors: &'a [(Point2<f64>, Vector2<f64>)],
+    /// Where contacts began (red crosses).
+    pub collisions: &'a [Point2<f64>],
+}
+
+/// Axis-aligned bounds of the data.
+struct Bounds {
+    min: Point2<f64>,
+    max: Point2<f64>,
+}
+
+impl Bounds {
+    fn new() -> Self {
+        Bounds {
+            min: Point2::new(f64::INFINITY, f64::INFINITY),
+            max: Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+        }
+    }
+
+    fn add(&mut self, p: Point2<f64>, r: f64) {
+        if p.x.is_finite() && p.y.is_finite() && r.is_finite() {
+            self.min = Point2::new(self.min.x.min(p.x - r), self.min.y.min(p.y - r));
+            self.max = Point2::new(self.max.x.max(p.x + r), self.max.y.max(p.y + r));
+        }
+    }
+
+    /// With a margin, or a default square when nothing was added.
+    fn padded(&self) -> (Point2<f64>, Point2<f64>) {
+        if self.min.x > self.max.x {
+            return (Point2::new(-1.0, -1.0), Point2::new(1.0, 1.0));
+        }
+        let m = Vector2::new(DATA_MARGIN_M, DATA_MARGIN_M);
+        (self.min - m, self.max + m)
+    }
+}
+
+fn circle_outline(c: Point2<f64>, r: f64) -> Vec<(f64, f64)> {
+    (0..48)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 48.0;
+            (c.x + r * a.cos(), c.y + r * a.sin())
+        })
+        .collect()
+}
+
+fn xy(p: &Point2<f64>) -> (f64, f64) {
+    (p.x, p.y)
+}
+
+impl TrajectoryPlot<'_> {
+    fn bounds(&self) -> Bounds {
+        let mut b = Bounds::new();
+        for s in &self.shapes {
+            match s {
+                Shape::Circle { center, radius } => b.add(*center, *radius),
+                Shape::Segment { a, b: end } => {
+                    b.add(*a, 0.0);
+                    b.add(*end, 0.0);
+                }
+                Shape::Polygon { points } => points.iter().for_each(|p| b.add(*p, 0.0)),
+            }
+        }
+        let points = self.moving_paths.iter().flatten();
+        points
+            .chain(self.route)
+            .chain(self.path)
+            .chain(self.collisions)
+            .for_each(|p| b.add(*p, 0.0));
+        self.discs.iter().for_each(|(c, r)| b.add(*c, *r));
+        for (p, v) in self.vectors {
+            b.add(*p, 0.0);
+            b.add(p + v, 0.0);
+        }
+        b
+    }
+
+    /// Render the plot as an SVG document.
+    pub fn to_svg(&self) -> Result<String, PlotError> {
+        let (lo, hi) = self.bounds().padded();
+        let (dx, dy) = (hi.x - lo.x, hi.y - lo.y);
+        // One scale for both axes: metres look like metres.
+        let px_per_m = (MAX_PLOT_W / dx).min(MAX_PLOT_H / dy);
+        let plot_w = (dx * px_per_m).round().max(1.0) as u32;
+        let plot_h = (dy * px_per_m).round().max(1.0) as u32;
+        let width = plot_w + Y_LABEL_W + 2 * MARGIN;
+        let height = plot_h + X_LABEL_H + 2 * MARGIN + TITLE_H;
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (width, height)).into_drawing_area();
+            root.fill(&WHITE).map_err(draw_err)?;
+            let (top, body) = root.split_vertically(TITLE_H);
+            top.draw_text(
+                &self.title,
+                &("sans-serif", 26).into_font().color(&BLACK),
+                (MARGIN as i32 + Y_LABEL_W as i32, 8),
+            )
+            .map_err(draw_err)?;
+            let mut chart = ChartBuilder::on(&body)
+                .margin(MARGIN)
+                .x_label_area_size(X_LABEL_H)
+                .y_label_area_size(Y_LABEL_W)
+                .build_cartesian_2d(lo.x..hi.x, lo.y..hi.y)
+                .map_err(draw_err)?;
+            chart
+                .configure_mesh()
+                .x_desc("x [m]")
+                .y_desc("y [m]")
+                .label_style(("sans-serif", 15))
+                .axis_desc_style(("sans-serif", 16))
+                .light_line_style(WHITE.mix(0.0))
+                .bold_line_style(BLACK.mix(0.08))
+                .draw()
+                .map_err(draw_err)?;
+            self.draw_obstacles(&mut chart)?;
+            self.draw_lines(&mut chart, px_per_m)?;
+            self.draw_markers(&mut chart)?;
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK.mix(0.3))
+                .label_font(("sans-serif", 15))
+                .draw()
+                .map_err(draw_err)?;
+            root.present().map_err(draw_err)?;
+        }
+        Ok(svg)
+    }
+
+    fn draw_obstacles<DB: DrawingBackend>(
+        &self,
+        chart: &mut ChartContext<
+            '_,
+            DB,
+            Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+        >,
+    ) -> Result<(), PlotError> {
+        let fill = OBSTACLE_FILL.filled();
+        let edge = OBSTACLE_EDGE.stroke_width(1);
+        let wall = OBSTACLE_EDGE.stroke_width(4);
+        let mut labelled = false;
+        for s in &self.shapes {
+            let outline: Vec<(f64, f64)> = match s {
+                Shape::Circle { center, radius } => circle_outline(*center, *radius),
+                Shape::Polygon { points } => points.iter().map(xy).collect(),
+                Shape::Segment { a, b } => {
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(vec![xy(a), xy(b)], wall)))
+                        .map_err(draw_err)?;
+                    continue;
+                }
+            };
+            let mut closed = outline.clone();
+            closed.extend(outline.first().copied());
+            let series = chart
+                .draw_series(std::iter::once(Polygon::new(outline, fill)))
+                .map_err(draw_err)?;
+            if !labelled {
+                series
+                    .label("obstacle (at t = 0)")
+                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], fill));
+                labelled = true;
+            }
+            chart
+                .draw_series(std::iter::once(PathElement::new(closed, edge)))
+                .map_err(draw_err)?;
+        }
+        for (i, trace) in self.moving_paths.iter().enumerate() {
+            let style = MOVING.stroke_width(1);
+            let series = chart
+                .draw_series(DashedLineSeries::new(trace.iter().map(xy), 6, 4, style))
+                .map_err(draw_err)?;
+            if i == 0 {
+                series
+                    .label("moving obstacle path")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+            }
+        }
+        Ok(())
+    }
+
+    fn draw_lines<DB: DrawingBackend>(
+        &self,
+        chart: &mut ChartContext<
+            '_,
+            DB,
+            Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+        >,
+        px_per_m: f64,
+    ) -> Result<(), PlotError> {
+        if !self.route.is_empty() {
+            let style = ROUTE.stroke_width(1);
+            chart
+                .draw_series(DashedLineSeries::new(self.route.iter().map(xy), 8, 5, style))
+                .map_err(draw_err)?
+                .label("operator route")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+        }
+        if !self.discs.is_empty() {
+            let style = DISC.stroke_width(1);
+            chart
+                .draw_series(self.discs.iter().map(|(c, r)| Circle::new(xy(c), r * px_per_m, style)))
+                .map_err(draw_err)?
+                .label("robot every k steps")
+                .legend(move |(x, y)| Circle::new((x + 8, y), 5, style));
+        }
+        if !self.path.is_empty() {
+            let style = PATH.stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(self.path.iter().map(xy), style))
+                .map_err(draw_err)?
+                .label("robot path")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+        }
+        if !self.vectors.is_empty() {
+            let style = VECTOR.stroke_width(2);
+            let arrows = self.vectors.iter().map(|(p, v)| {
+                let tip = p + v;
+                let n = v.norm();
+                // Arrowhead: two strokes 0.08 m long at ±25° back from the tip.
+                let head = if n > 1e-9 { -v / n * 0.08 } else { Vector2::zeros() };
+                let l = tip + nalgebra::Rotation2::new(0.45) * head;
+                let r = tip + nalgebra::Rotation2::new(-0.45) * head;
+                PathElement::new(vec![xy(p), xy(&tip), xy(&l), xy(&tip), xy(&r)], style)
+            });
+            chart
+                .draw_series(arrows)
+                .map_err(draw_err)?
+                .label("collision vector")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+        }
+        Ok(())
+    }
+
+    fn draw_markers<DB: DrawingBackend>(
+        &self,
+        chart: &mut ChartContext<
+            '_,
+            DB,
+            Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+        >,
+    ) -> Result<(), PlotError> {
+        if !self.collisions.is_empty() {
+            let style = RED.stroke_width(2);
+            chart
+                .draw_series(self.collisions.iter().map(|p| Cross::new(xy(p), 6, style)))
+                .map_err(draw_err)?
+                .label("contact")
+                .legend(move |(x, y)| Cross::new((x + 8, y), 5, style));
+        }
+        let start = self.path.first().or(self.route.first());
+        if let Some(s) = start {
+            let style = GREEN.filled();
+            chart
+                .draw_series(std::iter::once(TriangleMarker::new(xy(s), 8, style)))
+                .map_err(draw_err)?
+                .label("start")
+                .legend(move |(x, y)| TriangleMarker::new((x + 8, y), 5, style));
+        }
+        if let Some(g) = self.route.last() {
+            let style = RED.filled();
+            chart
+                .draw_series(std::iter::once(Circle::new(xy(g), 6, style)))
+                .map_err(draw_err)?
+                .label("goal")
+                .legend(move |(x, y)| Circle::new((x + 8, y), 5, style));
+        }
+        Ok(())
+    }
+}
