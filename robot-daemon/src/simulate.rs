@@ -244,7 +244,6 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
                 feedback,
             },
             now,
-            t1,
         );
         trace.push(TraceRow {
             t: now,
@@ -364,7 +363,7 @@ struct Metrics {
     path_length: f64,
     squared_error: f64,
     samples: u64,
-    still_since: Option<f64>,
+    window: std::collections::VecDeque<(f64, f64)>,
     stalled: bool,
     last_turn_sign: f64,
     reversals: u32,
@@ -391,7 +390,7 @@ impl Metrics {
             path_length: 0.0,
             squared_error: 0.0,
             samples: 0,
-            still_since: None,
+            window: std::collections::VecDeque::from([(0.0, 0.0)]),
             stalled: false,
             last_turn_sign: 0.0,
             reversals: 0,
@@ -400,7 +399,7 @@ impl Metrics {
         }
     }
 
-    fn observe(&mut self, world: &World, pose: &Isometry2<f64>, step: &Observed, now: f64, dt: f64) {
+    fn observe(&mut self, world: &World, pose: &Isometry2<f64>, step: &Observed, now: f64) {
         let (omega, feedback) = (step.omega, step.feedback);
         let position = Point2::from(pose.translation.vector);
         let clearance = world.clearance(position, self.radius, now);
@@ -419,12 +418,17 @@ impl Metrics {
         self.squared_error += e * e;
         self.samples += 1;
 
-        let away = (position - self.goal).norm() > self.goal_tolerance;
-        if away && moved < STALL_SPEED_MPS * dt {
-            let since = *self.still_since.get_or_insert(now - dt);
-            self.stalled |= now - since > STALL_TIME_S;
-        } else {
-            self.still_since = None;
+        // Stalled: over some window of STALL_TIME_S the robot travelled
+        // less than it would at STALL_SPEED_MPS. A window, not per-step
+        // speeds, so that a crawl at about 1 cm/s is judged on its average.
+        self.window.push_back((now, self.path_length));
+        while self.window.len() > 1 && self.window[1].0 <= now - STALL_TIME_S {
+            self.window.pop_front();
+        }
+        if let Some(&(since, travelled)) = self.window.front() {
+            let away = (position - self.goal).norm() > self.goal_tolerance;
+            let long_enough = now - since >= STALL_TIME_S;
+            self.stalled |= away && long_enough && self.path_length - travelled < STALL_SPEED_MPS * (now - since);
         }
 
         if omega.abs() > OSCILLATION_OMEGA_RPS {

@@ -8,7 +8,7 @@ use super::avoidance::{Avoidance, AvoidanceInput, Repulsion};
 use super::gains::Gains;
 use super::impedance::{VirtualDynamics, attraction_dynamics};
 use super::reference::{Reference, reference};
-use super::sonar::{MedianFilter, SonarLayout};
+use super::sonar::{ScanFilter, SonarLayout};
 
 /// What the operator asks for, robot frame (the payload of a command).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -57,7 +57,7 @@ pub struct Dap {
     method: Box<dyn Avoidance>,
     gains: Gains,
     layout: SonarLayout,
-    filter: MedianFilter,
+    filter: ScanFilter,
 }
 
 impl Dap {
@@ -67,7 +67,7 @@ impl Dap {
             method,
             gains,
             layout,
-            filter: MedianFilter::default(),
+            filter: ScanFilter::default(),
         }
     }
 
@@ -105,7 +105,7 @@ impl Dap {
         let mut dynamics = attraction_dynamics(&g, position, &r);
         let attraction = dynamics.force_at(input.velocity);
 
-        let ranges = self.filter.apply(input.ranges);
+        let ranges = self.filter.apply(&self.layout, input.ranges, input.dt);
         let heading = input.pose.rotation.angle();
         let repulsions = self.method.repulsions(&AvoidanceInput {
             ranges: &ranges,

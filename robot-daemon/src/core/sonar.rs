@@ -87,31 +87,70 @@ impl SonarLayout {
     }
 }
 
-/// Median of the last three scans, per transducer.
+/// Cleans a raw scan before any avoidance method sees it; every method gets
+/// the same filtered scan.
 ///
-/// Sonar rings throw single wrong readings (specular multipath, cross-talk,
-/// noise spikes). One such reading at 0.3 m would kick the robot with a
-/// full-strength spring for a whole DAP period; a three-sample median drops
-/// any glitch that lasts one scan at the price of one scan of latency. Every
-/// avoidance method gets the same filtered scan.
+/// - A median of the last three scans per transducer: rings throw single
+///   wrong readings (specular multipath, cross-talk, noise spikes), and one
+///   such reading at 0.3 m would kick the robot with a full-strength spring
+///   for a whole DAP period. The median drops any glitch that lasts one
+///   scan, at the price of one scan of latency.
+/// - A near-field hold: a target that comes inside the transducer's blanking
+///   distance is not heard at all, so the reading jumps from "very near" to
+///   "nothing there" just when it matters most. When a transducer that last
+///   heard something within [`ScanFilter::HOLD_BELOW_M`] of its blanking
+///   distance suddenly hears nothing, the near reading is held for up to
+///   [`ScanFilter::HOLD_FOR_S`].
 #[derive(Debug, Clone, Default)]
-pub struct MedianFilter {
+pub struct ScanFilter {
     history: Vec<[f64; 3]>,
+    held: Vec<Option<Hold>>,
 }
 
-impl MedianFilter {
-    /// Feeds one scan and returns the filtered one. The first scan fills
-    /// the history, so it passes through unchanged.
-    pub fn apply(&mut self, ranges: &[f64]) -> Vec<f64> {
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    range: f64,
+    age_s: f64,
+}
+
+impl ScanFilter {
+    /// How far beyond the blanking distance a reading counts as near (m).
+    pub const HOLD_BELOW_M: f64 = 0.25;
+    /// Longest a near reading is held after its echo vanished (s).
+    pub const HOLD_FOR_S: f64 = 1.0;
+
+    /// Feeds one scan taken `dt` seconds after the previous one and returns
+    /// the filtered scan. The first scan fills the history, so it passes
+    /// through the median unchanged.
+    pub fn apply(&mut self, layout: &SonarLayout, ranges: &[f64], dt: f64) -> Vec<f64> {
         if self.history.len() != ranges.len() {
             self.history = ranges.iter().map(|&r| [r; 3]).collect();
+            self.held = vec![None; ranges.len()];
         }
+        let near = layout.min_range_m + Self::HOLD_BELOW_M;
         self.history
             .iter_mut()
+            .zip(self.held.iter_mut())
             .zip(ranges)
-            .map(|(h, &r)| {
+            .enumerate()
+            .map(|(k, ((h, held), &r))| {
                 *h = [h[1], h[2], r];
-                median3(h[0], h[1], h[2])
+                let filtered = median3(h[0], h[1], h[2]);
+                let heard = layout.echo(k, filtered).is_some();
+                match held {
+                    Some(hold) if !heard && hold.age_s + dt <= Self::HOLD_FOR_S => {
+                        hold.age_s += dt;
+                        return hold.range;
+                    }
+                    _ => *held = None,
+                }
+                if heard && filtered < near {
+                    *held = Some(Hold {
+                        range: filtered,
+                        age_s: 0.0,
+                    });
+                }
+                filtered
             })
             .collect()
     }
@@ -119,6 +158,7 @@ impl MedianFilter {
     /// Forgets the history, e.g. after the sensor was restarted.
     pub fn reset(&mut self) {
         self.history.clear();
+        self.held.clear();
     }
 }
 
@@ -154,15 +194,40 @@ mod tests {
 
     #[test]
     fn median_drops_a_one_scan_glitch() {
-        let mut f = MedianFilter::default();
-        assert_eq!(f.apply(&[2.0]), vec![2.0]);
-        assert_eq!(f.apply(&[0.3]), vec![2.0]);
-        assert_eq!(f.apply(&[2.0]), vec![2.0]);
-        assert_eq!(f.apply(&[2.0]), vec![2.0]);
+        let l = SonarLayout::default();
+        let mut f = ScanFilter::default();
+        assert_eq!(f.apply(&l, &[2.0], 0.1), vec![2.0]);
+        assert_eq!(f.apply(&l, &[0.3], 0.1), vec![2.0]);
+        assert_eq!(f.apply(&l, &[2.0], 0.1), vec![2.0]);
+        assert_eq!(f.apply(&l, &[2.0], 0.1), vec![2.0]);
         // A lasting change comes through one scan late.
-        assert_eq!(f.apply(&[1.0]), vec![2.0]);
-        assert_eq!(f.apply(&[1.0]), vec![1.0]);
+        assert_eq!(f.apply(&l, &[1.0], 0.1), vec![2.0]);
+        assert_eq!(f.apply(&l, &[1.0], 0.1), vec![1.0]);
         // NaN never wins.
-        assert_eq!(f.apply(&[f64::NAN]), vec![1.0]);
+        assert_eq!(f.apply(&l, &[f64::NAN], 0.1), vec![1.0]);
+    }
+
+    #[test]
+    fn a_target_lost_in_the_blanking_zone_is_held_for_a_while() {
+        let l = SonarLayout::default();
+        let mut f = ScanFilter::default();
+        for r in [0.5, 0.3, 0.2, 0.2] {
+            f.apply(&l, &[r], 0.25);
+        }
+        // Now inside the blanking distance: the sensor hears nothing.
+        let max = l.max_range_m;
+        assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2]);
+        assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2], "median says gone, the hold keeps it");
+        // Held for HOLD_FOR_S = 1 s: four scans at 0.25 s in all.
+        for _ in 0..3 {
+            assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2]);
+        }
+        assert_eq!(f.apply(&l, &[max], 0.25), vec![max], "released after HOLD_FOR_S");
+        // A far target that leaves is not held.
+        let mut f = ScanFilter::default();
+        for r in [2.0, 2.0, max, max] {
+            f.apply(&l, &[r], 0.25);
+        }
+        assert_eq!(f.apply(&l, &[max], 0.25), vec![max]);
     }
 }
