@@ -301,7 +301,7 @@ pub fn plot_svg(scenario: &Scenario, outcome: &SimOutcome, disc_every_s: f64) ->
         .to_vec();
     TrajectoryPlot {
         title: format!(
-            "{}: {} ({} profile, {} m/s, seed {})",
+            "{} · {} · {} · {} m/s · seed {}",
             outcome.report.scenario,
             outcome.report.method,
             outcome.report.profile,
@@ -329,6 +329,7 @@ fn scenario_gains(scenario: &Scenario, base: Gains) -> Result<Gains, SimError> {
         d_o: o.d_o.unwrap_or(base.d_o),
         m_s: o.m_s.unwrap_or(base.m_s),
         rho_o: o.rho_o.unwrap_or(base.rho_o),
+        ..base
     };
     gains.validate().map_err(|source| SimError::InvalidGain {
         scenario: scenario.name.clone(),

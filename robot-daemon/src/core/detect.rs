@@ -19,6 +19,7 @@
 
 use nalgebra::{Point2, Vector2};
 
+use super::gains::Gains;
 use super::sonar::Echo;
 
 /// Which of the seed's cases produced a collision vector.
@@ -78,9 +79,13 @@ impl Default for Continuity {
 }
 
 impl Continuity {
-    fn joins(&self, a: &Echo, b: &Echo) -> bool {
-        let (da, db) = (a.distance(), b.distance());
+    /// Whether two distances (m) can be the same surface.
+    pub fn joins_distances(&self, da: f64, db: f64) -> bool {
         (da - db).abs() <= self.absolute_m.max(self.relative * da.min(db))
+    }
+
+    fn joins(&self, a: &Echo, b: &Echo) -> bool {
+        self.joins_distances(a.distance(), b.distance())
     }
 }
 
@@ -222,21 +227,41 @@ pub fn foot_of_perpendicular(p: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> 
 }
 
 /// Remembers last cycle's obstacles by world bearing, to give each new
-/// collision vector the previous distance of the same obstacle.
+/// collision vector the rate of change of the same obstacle's distance.
+///
+/// Two obstacles are the same only if their bearings are within
+/// [`ASSOCIATION_GATE`] and their distances continuous (as for adjacent
+/// echoes, [`Continuity`]): matching a new close obstacle with a far one in
+/// the same direction would give the damper an absurd rate.
 #[derive(Debug, Clone, Default)]
 pub struct ObstacleTracker {
-    previous: Vec<(f64, f64)>,
+    previous: Vec<Tracked>,
+    continuity: Continuity,
+}
+
+/// An obstacle as last seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Tracked {
+    bearing: f64,
+    distance: f64,
+    rate: f64,
 }
 
 /// Largest change of an obstacle's world bearing between two DAP cycles for
 /// it to count as the same obstacle (rad): 1.5 sensor spacings.
 pub const ASSOCIATION_GATE: f64 = 34.0 * std::f64::consts::PI / 180.0;
 
+/// Largest distance rate believed (m/s): faster than a running person
+/// closing on a robot at full speed is a misassociation, not a motion.
+pub const MAX_RATE_MPS: f64 = 5.0;
+
 impl ObstacleTracker {
     /// Matches this cycle's obstacles (`world_bearing`, distance) to last
-    /// cycle's, nearest bearing first, each used once; returns the previous
-    /// distance for each, or `None` for a new obstacle. Then remembers these.
-    pub fn associate(&mut self, current: &[(f64, f64)]) -> Vec<Option<f64>> {
+    /// cycle's, nearest bearing first, each used once, and returns each
+    /// one's distance rate (m/s, negative when closing): Δd/dt through
+    /// [`Gains::filter_rate`], or 0 for an obstacle seen for the first time.
+    /// Then remembers these.
+    pub fn rates(&mut self, current: &[(f64, f64)], dt: f64, gains: &Gains) -> Vec<f64> {
         let mut pairs: Vec<(f64, usize, usize)> = current
             .iter()
             .enumerate()
@@ -244,21 +269,37 @@ impl ObstacleTracker {
                 self.previous
                     .iter()
                     .enumerate()
-                    .map(move |(j, p)| (angle_between(c.0, p.0), i, j))
+                    .map(move |(j, p)| (angle_between(c.0, p.bearing), i, j))
             })
-            .filter(|(gap, _, _)| *gap <= ASSOCIATION_GATE)
+            .filter(|&(gap, i, j)| {
+                gap <= ASSOCIATION_GATE && self.continuity.joins_distances(current[i].1, self.previous[j].distance)
+            })
             .collect();
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut matched = vec![None; current.len()];
+        let mut matched: Vec<Option<Tracked>> = vec![None; current.len()];
         let mut used = vec![false; self.previous.len()];
         for (_, i, j) in pairs {
             if matched[i].is_none() && !used[j] {
-                matched[i] = Some(self.previous[j].1);
+                matched[i] = Some(self.previous[j]);
                 used[j] = true;
             }
         }
-        self.previous = current.to_vec();
-        matched
+        let dt = dt.max(1e-6);
+        let tracked: Vec<Tracked> = current
+            .iter()
+            .zip(&matched)
+            .map(|(&(bearing, distance), prev)| Tracked {
+                bearing,
+                distance,
+                rate: prev.map_or(0.0, |p| {
+                    let raw = ((distance - p.distance) / dt).clamp(-MAX_RATE_MPS, MAX_RATE_MPS);
+                    gains.filter_rate(p.rate, raw, dt)
+                }),
+            })
+            .collect();
+        let rates = tracked.iter().map(|t| t.rate).collect();
+        self.previous = tracked;
+        rates
     }
 
     /// Forgets every obstacle.
@@ -427,14 +468,36 @@ mod tests {
 
     #[test]
     fn tracker_matches_by_bearing_and_starts_new_obstacles_fresh() {
+        let g = Gains::SEED_SIMULATION;
         let mut t = ObstacleTracker::default();
-        assert_eq!(t.associate(&[(0.0, 1.0), (3.0, 2.0)]), vec![None, None]);
+        assert_eq!(t.rates(&[(0.0, 1.0), (3.0, 2.0)], 0.25, &g), vec![0.0, 0.0]);
         // Both moved a little; a third appears opposite.
-        let m = t.associate(&[(3.1, 1.9), (0.05, 0.9), (-1.6, 4.0)]);
-        assert_eq!(m, vec![Some(2.0), Some(1.0), None]);
+        let r = t.rates(&[(3.1, 1.9), (0.05, 0.9), (-1.6, 4.0)], 0.25, &g);
+        assert!((r[0] + 0.4).abs() < 1e-9 && (r[1] + 0.4).abs() < 1e-9 && r[2] == 0.0, "{r:?}");
         // Across the ±π seam.
         let mut t = ObstacleTracker::default();
-        t.associate(&[(3.1, 1.0)]);
-        assert_eq!(t.associate(&[(-3.1, 0.9)]), vec![Some(1.0)]);
+        t.rates(&[(3.1, 1.0)], 0.25, &g);
+        assert!((t.rates(&[(-3.1, 0.9)], 0.25, &g)[0] + 0.4).abs() < 1e-9);
+        // Same bearing, but 4 m further last cycle: another obstacle.
+        let mut t = ObstacleTracker::default();
+        t.rates(&[(0.0, 4.5)], 0.25, &g);
+        assert_eq!(t.rates(&[(0.0, 0.4)], 0.25, &g), vec![0.0]);
+    }
+
+    #[test]
+    fn filtered_rates_follow_a_steady_approach_and_damp_noise() {
+        let g = Gains {
+            rate_filter_s: 0.2,
+            ..Gains::SEED_SIMULATION
+        };
+        let mut t = ObstacleTracker::default();
+        let mut last = 0.0;
+        for k in 0..40 {
+            // Closing at 0.5 m/s, ±1 cm of alternating noise, 50 ms scans.
+            let noise = if k % 2 == 0 { 0.01 } else { -0.01 };
+            last = t.rates(&[(0.0, 2.0 - 0.025 * k as f64 + noise)], 0.05, &g)[0];
+        }
+        // Raw rates swing by ±0.4 m/s around −0.5; filtered ones stay near it.
+        assert!((last + 0.5).abs() < 0.1, "{last}");
     }
 }

@@ -19,6 +19,18 @@ pub struct Gains {
     pub m_s: f64,
     /// ρ_o, distance from the robot centre inside which an obstacle repels (m).
     pub rho_o: f64,
+    /// How much ρ_o grows with the robot's speed (s): ρ = ρ_o + this·|ẋ_s|.
+    /// The operator's pull D_r·V_d compresses an obstacle's spring by
+    /// D_r·V_d/K_o, so with D_r/K_o here the robot stands off the same
+    /// distance at any speed. 0 in the seed.
+    #[serde(default)]
+    pub rho_speed_s: f64,
+    /// Time constant of the low-pass filter on distance rates (s). The
+    /// sonar's centimetre noise over a short DAP period is a large rate:
+    /// 2 cm in 50 ms is 0.4 m/s, 6 N through D_o. 0 uses the raw Δd/T2, as
+    /// the seed does at its 250 ms.
+    #[serde(default)]
+    pub rate_filter_s: f64,
 }
 
 impl Gains {
@@ -36,6 +48,8 @@ impl Gains {
         d_o: 15.0,
         m_s: 10.0,
         rho_o: 0.5,
+        rho_speed_s: 0.0,
+        rate_filter_s: 0.0,
     };
 
     /// The seed's experiment gains (Fig. 18): K_r=2, D_r=10, K_o=4, D_o=10, M_s=10.
@@ -44,6 +58,20 @@ impl Gains {
         d_o: 10.0,
         ..Gains::SEED_SIMULATION
     };
+
+    /// The influence distance at robot speed `speed` (m/s).
+    pub fn influence(&self, speed: f64) -> f64 {
+        self.rho_o + self.rho_speed_s * speed.abs()
+    }
+
+    /// Low-pass filters a distance rate: `previous` is last cycle's
+    /// filtered rate, `raw` this cycle's Δd/dt.
+    pub fn filter_rate(&self, previous: f64, raw: f64, dt: f64) -> f64 {
+        if self.rate_filter_s <= 0.0 {
+            return raw;
+        }
+        previous + (raw - previous) * dt / (self.rate_filter_s + dt)
+    }
 
     /// Checks that every gain is finite and has the sign the model needs.
     pub fn validate(&self) -> Result<(), InvalidGain> {
@@ -54,6 +82,8 @@ impl Gains {
             ("d_o", self.d_o),
             ("m_s", self.m_s),
             ("rho_o", self.rho_o),
+            ("rho_speed_s", self.rho_speed_s),
+            ("rate_filter_s", self.rate_filter_s),
         ];
         for (name, value) in named {
             if !value.is_finite() || value < 0.0 {

@@ -60,9 +60,12 @@ impl Profile {
     /// transducers completes a scan in about 50 ms at a 3 m working range, so
     /// T2 = 50 ms is what a sonar ring allows; the servo runs five times
     /// faster, as in the seed (T2/T1 = 5). At 1 m/s a 250 ms DAP period would
-    /// let the robot travel 25 cm blind. ρ_o grows to 1.2 m so that a robot
-    /// at 1 m/s can stop inside it at the 1.5 m/s² braking limit (0.33 m)
-    /// with room left for the spring to balance the operator's pull.
+    /// let the robot travel 25 cm blind. The seed's gains stay, but the
+    /// influence distance grows with speed (ρ = 0.5 m + D_r/K_o·|ẋ_s|, so
+    /// 1.17 m at 1 m/s) so that the robot keeps the same stand-off at any
+    /// speed and creeps through gaps it slowed down for, and distance rates
+    /// are low-pass filtered (0.2 s) because sonar noise over 50 ms is a
+    /// large rate.
     pub fn fast() -> Profile {
         Profile {
             name: "default",
@@ -71,7 +74,8 @@ impl Profile {
             gpp_period_s: 0.05,
             k_v: 1.0,
             gains: Gains {
-                rho_o: 1.2,
+                rho_speed_s: Gains::SEED_SIMULATION.d_r / Gains::SEED_SIMULATION.k_o,
+                rate_filter_s: 0.2,
                 ..Gains::SEED_SIMULATION
             },
             limits: Limits {

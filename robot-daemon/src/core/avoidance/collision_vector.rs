@@ -4,7 +4,8 @@
 //!
 //! The rate comes from the same obstacle's ‖C‖ last cycle, found by bearing
 //! in the world frame ([`ObstacleTracker`]), divided by T2 (see
-//! `distance_rate` for how this maps to the seed's per-sample Δ).
+//! `distance_rate` for how this maps to the seed's per-sample Δ), low-pass
+//! filtered when the gains ask for it.
 
 use super::{Avoidance, AvoidanceInput, Repulsion, spring};
 use crate::core::detect::{Continuity, ObstacleTracker, collision_vectors};
@@ -29,13 +30,12 @@ impl Avoidance for CollisionVectorMethod {
                 (input.heading + towards.y.atan2(towards.x), c.distance())
             })
             .collect();
-        let previous = self.tracker.associate(&bearings);
+        let rates = self.tracker.rates(&bearings, input.dt, input.gains);
         vectors
             .into_iter()
-            .zip(previous)
+            .zip(rates)
             .filter(|(c, _)| c.distance() < input.gains.rho_o)
-            .map(|(c, prev)| {
-                let rate = prev.map_or(0.0, |p| (c.distance() - p) / input.dt.max(1e-6));
+            .map(|(c, rate)| {
                 Repulsion {
                     push: spring(input.gains, c.vector) - input.gains.d_o * rate * c.unit(),
                     damping: 0.0,

@@ -9,12 +9,13 @@
 //! (ranges continuous); a new echo has no rate yet.
 
 use super::{Avoidance, AvoidanceInput, Repulsion, spring};
-use crate::core::detect::Continuity;
+use crate::core::detect::{Continuity, MAX_RATE_MPS};
 
 /// Eq 15.
 #[derive(Debug, Clone, Default)]
 pub struct DistanceRate {
-    previous: Vec<Option<f64>>,
+    /// Per transducer: last distance and filtered rate.
+    previous: Vec<Option<(f64, f64)>>,
 }
 
 impl Avoidance for DistanceRate {
@@ -28,16 +29,19 @@ impl Avoidance for DistanceRate {
         let mut out = Vec::new();
         for e in input.layout.echoes(input.ranges).into_iter().flatten() {
             let d = e.distance();
-            self.previous[e.sensor] = Some(d);
-            if d >= input.gains.rho_o {
-                continue;
-            }
             let rate = previous
                 .get(e.sensor)
                 .copied()
                 .flatten()
-                .filter(|p| (d - p).abs() <= continuity.absolute_m.max(continuity.relative * d.min(*p)))
-                .map_or(0.0, |p| (d - p) / input.dt.max(1e-6));
+                .filter(|&(p, _)| continuity.joins_distances(d, p))
+                .map_or(0.0, |(p, rate)| {
+                    let raw = ((d - p) / input.dt.max(1e-6)).clamp(-MAX_RATE_MPS, MAX_RATE_MPS);
+                    input.gains.filter_rate(rate, raw, input.dt)
+                });
+            self.previous[e.sensor] = Some((d, rate));
+            if d >= input.gains.rho_o {
+                continue;
+            }
             let unit = -e.point / d;
             out.push(Repulsion {
                 push: spring(input.gains, -e.point) - input.gains.d_o * rate * unit,
