@@ -107,16 +107,13 @@ impl Dap {
 
         let ranges = self.filter.apply(&self.layout, input.ranges, input.dt);
         let heading = input.pose.rotation.angle();
-        let avoidance_gains = Gains {
-            rho_o: g.influence(input.velocity.norm()),
-            ..g
-        };
         let repulsions = self.method.repulsions(&AvoidanceInput {
             ranges: &ranges,
             layout: &self.layout,
             heading,
+            speed: input.velocity.norm(),
             dt: input.dt,
-            gains: &avoidance_gains,
+            gains: &g,
         });
 
         let to_robot = input.pose.rotation.inverse();

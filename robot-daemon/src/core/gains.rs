@@ -19,10 +19,12 @@ pub struct Gains {
     pub m_s: f64,
     /// ρ_o, distance from the robot centre inside which an obstacle repels (m).
     pub rho_o: f64,
-    /// How much ρ_o grows with the robot's speed (s): ρ = ρ_o + this·|ẋ_s|.
-    /// The operator's pull D_r·V_d compresses an obstacle's spring by
-    /// D_r·V_d/K_o, so with D_r/K_o here the robot stands off the same
-    /// distance at any speed. 0 in the seed.
+    /// How much ρ_o grows with speed (s): ρ = ρ_o + this·v, where v is the
+    /// robot's speed, or an obstacle's closing speed where the method
+    /// measures it and it is larger. The operator's pull D_r·V_d compresses
+    /// an obstacle's spring by D_r·V_d/K_o, so with D_r/K_o here the robot
+    /// stands off the same distance at any speed, and a person walking at
+    /// it is felt as early as one it drives at. 0 in the seed.
     #[serde(default)]
     pub rho_speed_s: f64,
     /// Time constant of the low-pass filter on distance rates (s). The

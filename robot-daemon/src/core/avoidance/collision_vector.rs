@@ -7,7 +7,7 @@
 //! `distance_rate` for how this maps to the seed's per-sample Δ), low-pass
 //! filtered when the gains ask for it.
 
-use super::{Avoidance, AvoidanceInput, Repulsion, spring};
+use super::{Avoidance, AvoidanceInput, Repulsion, closing_influence, spring};
 use crate::core::detect::{Continuity, ObstacleTracker, collision_vectors};
 
 /// Eq 19 with collision vectors from eq 16–18.
@@ -34,10 +34,11 @@ impl Avoidance for CollisionVectorMethod {
         vectors
             .into_iter()
             .zip(rates)
-            .filter(|(c, _)| c.distance() < input.gains.rho_o)
-            .map(|(c, rate)| {
+            .map(|(c, rate)| (closing_influence(input, rate), c, rate))
+            .filter(|(rho, c, _)| c.distance() < *rho)
+            .map(|(rho, c, rate)| {
                 Repulsion {
-                    push: spring(input.gains, c.vector) - input.gains.d_o * rate * c.unit(),
+                    push: spring(input.gains.k_o, rho, c.vector) - input.gains.d_o * rate * c.unit(),
                     damping: 0.0,
                     along: c.vector,
                     sensors: c.sensors,
@@ -68,6 +69,7 @@ mod tests {
             ranges: r,
             layout: &layout,
             heading,
+            speed: 0.0,
             dt: 0.25,
             gains: &gains,
         };

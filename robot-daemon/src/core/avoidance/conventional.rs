@@ -20,10 +20,11 @@ impl Avoidance for Conventional {
     }
 
     fn repulsions(&mut self, input: &AvoidanceInput<'_>) -> Vec<Repulsion> {
-        near_echoes(input)
+        let (echoes, rho) = near_echoes(input);
+        echoes
             .into_iter()
             .map(|e| Repulsion {
-                push: spring(input.gains, -e.point),
+                push: spring(input.gains.k_o, rho, -e.point),
                 damping: input.gains.d_o,
                 along: -e.point,
                 sensors: vec![e.sensor],
@@ -55,6 +56,7 @@ mod tests {
             ranges: &r,
             layout: &layout,
             heading: 0.0,
+            speed: 0.0,
             dt: 0.25,
             gains: &gains,
         };

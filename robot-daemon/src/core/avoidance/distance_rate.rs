@@ -8,7 +8,7 @@
 //! A sensor's rate counts only when it heard the same surface last cycle
 //! (ranges continuous); a new echo has no rate yet.
 
-use super::{Avoidance, AvoidanceInput, Repulsion, spring};
+use super::{Avoidance, AvoidanceInput, Repulsion, closing_influence, spring};
 use crate::core::detect::{Continuity, MAX_RATE_MPS};
 
 /// Eq 15.
@@ -39,12 +39,13 @@ impl Avoidance for DistanceRate {
                     input.gains.filter_rate(rate, raw, input.dt)
                 });
             self.previous[e.sensor] = Some((d, rate));
-            if d >= input.gains.rho_o {
+            let rho = closing_influence(input, rate);
+            if d >= rho {
                 continue;
             }
             let unit = -e.point / d;
             out.push(Repulsion {
-                push: spring(input.gains, -e.point) - input.gains.d_o * rate * unit,
+                push: spring(input.gains.k_o, rho, -e.point) - input.gains.d_o * rate * unit,
                 damping: 0.0,
                 along: -e.point,
                 sensors: vec![e.sensor],
@@ -83,6 +84,7 @@ mod tests {
                 ranges: r,
                 layout: &layout,
                 heading: 0.0,
+                speed: 0.0,
                 dt: 0.25,
                 gains: &gains,
             };

@@ -28,6 +28,9 @@ pub struct AvoidanceInput<'a> {
     pub layout: &'a SonarLayout,
     /// The robot's heading in the world (rad), to follow obstacles while it turns.
     pub heading: f64,
+    /// The robot's speed |ẋ_s| (m/s), for the speed-dependent influence
+    /// distance ([`Gains::influence`]).
+    pub speed: f64,
     /// Seconds since the previous cycle (T2); rates are Δ/dt.
     pub dt: f64,
     /// The gains every method shares.
@@ -90,18 +93,26 @@ pub fn by_name(name: &str) -> Result<Box<dyn Avoidance>, UnknownMethod> {
     })
 }
 
-/// Echoes inside ρ_o, the only ones that repel.
-fn near_echoes(input: &AvoidanceInput<'_>) -> Vec<Echo> {
+/// Echoes inside the influence distance at the robot's speed, with that
+/// distance: the only ones that repel.
+fn near_echoes(input: &AvoidanceInput<'_>) -> (Vec<Echo>, f64) {
+    let rho = input.gains.influence(input.speed);
     let mut echoes: Vec<Echo> = input.layout.echoes(input.ranges).into_iter().flatten().collect();
-    echoes.retain(|e| e.distance() < input.gains.rho_o);
-    echoes
+    echoes.retain(|e| e.distance() < rho);
+    (echoes, rho)
 }
 
-/// The spring every method shares: K_o (ρ_o − d) along the unit vector
-/// from the obstacle to the robot.
-fn spring(gains: &Gains, along: Vector2<f64>) -> Vector2<f64> {
+/// The spring every method shares: K_o (ρ − d) along the unit vector from
+/// the obstacle to the robot, for an influence distance ρ.
+fn spring(k_o: f64, rho: f64, along: Vector2<f64>) -> Vector2<f64> {
     let d = along.norm().max(1e-9);
-    gains.k_o * (gains.rho_o - d).max(0.0) * (along / d)
+    k_o * (rho - d).max(0.0) * (along / d)
+}
+
+/// The influence distance for an obstacle closing at `-rate` (m/s): a
+/// person walking at the robot counts as much as the robot driving at them.
+fn closing_influence(input: &AvoidanceInput<'_>, rate: f64) -> f64 {
+    input.gains.influence(input.speed.max(-rate))
 }
 
 #[cfg(test)]
@@ -125,8 +136,8 @@ mod tests {
             ..Gains::SEED_SIMULATION
         };
         // 0.6 m away straight ahead: 15·0.4 = 6 N backwards.
-        let f = spring(&g, Vector2::new(-0.6, 0.0));
+        let f = spring(g.k_o, g.rho_o, Vector2::new(-0.6, 0.0));
         assert!((f - Vector2::new(-6.0, 0.0)).norm() < 1e-12);
-        assert_eq!(spring(&g, Vector2::new(0.0, 1.5)), Vector2::zeros());
+        assert_eq!(spring(g.k_o, g.rho_o, Vector2::new(0.0, 1.5)), Vector2::zeros());
     }
 }

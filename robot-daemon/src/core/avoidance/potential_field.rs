@@ -21,11 +21,11 @@ impl Avoidance for PotentialField {
     }
 
     fn repulsions(&mut self, input: &AvoidanceInput<'_>) -> Vec<Repulsion> {
-        let rho = input.gains.rho_o;
-        near_echoes(input)
+        let (echoes, rho) = near_echoes(input);
+        echoes
             .into_iter()
             .map(|e| Repulsion {
-                push: spring(input.gains, -e.point) * (rho / e.distance().max(1e-3)),
+                push: spring(input.gains.k_o, rho, -e.point) * (rho / e.distance().max(1e-3)),
                 damping: 0.0,
                 along: -e.point,
                 sensors: vec![e.sensor],
@@ -57,6 +57,7 @@ mod tests {
             ranges: &r,
             layout: &layout,
             heading: 0.0,
+            speed: 0.0,
             dt: 0.05,
             gains: &gains,
         };
