@@ -54,6 +54,9 @@ mod tests {
         let p = torque(f, 0.5, 1.0, Saturation::PreserveDirection);
         assert!((p.norm() - 1.0).abs() < 1e-12);
         assert!((p.y / p.x - 0.25).abs() < 1e-12);
-        assert_eq!(torque(Vector2::new(f64::NAN, 0.0), 1.0, 1.0, Saturation::PerAxis), Vector2::zeros());
+        assert_eq!(
+            torque(Vector2::new(f64::NAN, 0.0), 1.0, 1.0, Saturation::PerAxis),
+            Vector2::zeros()
+        );
     }
 }

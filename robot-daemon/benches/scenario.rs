@@ -20,8 +20,16 @@ fn field(n: usize) -> Scenario {
     for i in 0..n {
         let (col, row) = (i / 10, i % 10);
         let x = 1.0 + 29.0 * col as f64 / columns.max(1) as f64;
-        let y = if row < 5 { 1.2 + row as f64 } else { -1.2 - (row - 5) as f64 };
-        writeln!(toml, "\n[[obstacle]]\ncircle = {{ center = [{x:.3}, {y:.3}], radius = 0.15 }}").expect("string write");
+        let y = if row < 5 {
+            1.2 + row as f64
+        } else {
+            -1.2 - (row - 5) as f64
+        };
+        writeln!(
+            toml,
+            "\n[[obstacle]]\ncircle = {{ center = [{x:.3}, {y:.3}], radius = 0.15 }}"
+        )
+        .expect("string write");
     }
     Scenario::parse(&toml, "bench-field.toml").expect("generated scenario parses")
 }

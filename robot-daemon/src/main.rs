@@ -135,9 +135,11 @@ fn simulate_command(args: &SimulateArgs) -> Result<(), Failure> {
 fn write_trace(path: &Path, outcome: &SimOutcome) -> anyhow::Result<()> {
     let mut w = csv::Writer::from_path(path).with_context(|| format!("creating trace file {}", path.display()))?;
     for row in &outcome.trace {
-        w.serialize(row).with_context(|| format!("writing trace file {}", path.display()))?;
+        w.serialize(row)
+            .with_context(|| format!("writing trace file {}", path.display()))?;
     }
-    w.flush().with_context(|| format!("writing trace file {}", path.display()))?;
+    w.flush()
+        .with_context(|| format!("writing trace file {}", path.display()))?;
     Ok(())
 }
 
@@ -168,7 +170,9 @@ fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
         profile.name,
         seeds.len()
     );
-    println!("| scenario | method | arrived | collisions | min clearance (m) | time to goal (s) | path (m) | tracking RMSE (m) | stalled | oscillation (/m) | max F_b (N) |");
+    println!(
+        "| scenario | method | arrived | collisions | min clearance (m) | time to goal (s) | path (m) | tracking RMSE (m) | stalled | oscillation (/m) | max F_b (N) |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (path, scenario) in paths.iter().zip(&scenarios) {
         for method in METHODS {
@@ -181,13 +185,18 @@ fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
             let time = median(runs.iter().filter_map(|r| r.time_to_goal_s).collect());
             println!(
                 "| {} | {} | {}/{} | {} | {:.3} | {} | {:.2} | {:.3} | {}/{} | {:.2} | {:.1} |",
-                path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
+                path.file_stem()
+                    .map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
                 method,
                 arrived,
                 runs.len(),
                 runs.iter().map(|r| r.collisions).sum::<u32>(),
                 med(&|r| r.min_clearance_m),
-                if time.is_nan() { "—".to_owned() } else { format!("{time:.1}") },
+                if time.is_nan() {
+                    "—".to_owned()
+                } else {
+                    format!("{time:.1}")
+                },
                 med(&|r| r.path_length_m),
                 med(&|r| r.tracking_rmse_m),
                 runs.iter().filter(|r| r.stalled).count(),
@@ -226,7 +235,9 @@ fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
     if let Some(dir) = &args.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for (path, scenario) in paths.iter().zip(&scenarios) {
-            let stem = path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            let stem = path
+                .file_stem()
+                .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
             if !["fig11", "fig12", "fig14"].contains(&stem.as_str()) {
                 continue;
             }

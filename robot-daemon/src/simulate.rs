@@ -179,6 +179,7 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
         mount_radius_m: scenario.sonar.mount_radius_m,
         min_range_m: scenario.sonar.min_range_m,
         max_range_m: scenario.sonar.max_range_m,
+        beam_half_angle_rad: scenario.sonar.beam_half_angle_deg.to_radians(),
     };
     let mut dap = Dap::new(avoidance::by_name(&config.method)?, gains, layout);
     let mut servo = Servo::new(profile.limits, profile.control_offset_m, robot.wheel_base_m);
@@ -200,14 +201,14 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
     while step < steps && !operator.reached_goal() {
         let t = step as f64 * t1;
         let pose = plant.pose();
-        if step % gpp_every == 0 {
+        if step.is_multiple_of(gpp_every) {
             let v_d = operator.step(&pose);
             command = OperatorCommand {
                 x_d: profile.k_v * v_d * profile.gpp_period_s,
                 v_d,
             };
         }
-        if step % dap_every == 0 {
+        if step.is_multiple_of(dap_every) {
             let ranges = sonar.scan(&world, &pose, t);
             let estimate = plant.odometry();
             let out = dap.step(&DapInput {
@@ -220,7 +221,7 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
             dynamics = out.dynamics;
             feedback = out.feedback_force;
             repelling = out.repulsions.len();
-            if (step / dap_every) % VECTOR_EVERY_DAP == 0 {
+            if (step / dap_every).is_multiple_of(VECTOR_EVERY_DAP) {
                 let centre = Point2::from(pose.translation.vector);
                 vectors.extend(
                     out.repulsions
@@ -294,7 +295,11 @@ pub fn plot_svg(scenario: &Scenario, outcome: &SimOutcome, disc_every_s: f64) ->
         .obstacles()
         .iter()
         .filter(|o| !matches!(o.motion, Motion::Static))
-        .map(|o| (0..=200).map(|i| o.shape_at(end * i as f64 / 200.0).reference_point()).collect())
+        .map(|o| {
+            (0..=200)
+                .map(|i| o.shape_at(end * i as f64 / 200.0).reference_point())
+                .collect()
+        })
         .collect();
     let route = ScriptedOperator::new(&scenario.operator, scenario.start_pose().translation.vector.into())
         .route()
@@ -443,7 +448,16 @@ impl Metrics {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn report(&self, scenario: &Scenario, config: &SimConfig, method: &str, seed: u64, speed: f64, steps: u64, sim_time: f64) -> SimReport {
+    fn report(
+        &self,
+        scenario: &Scenario,
+        config: &SimConfig,
+        method: &str,
+        seed: u64,
+        speed: f64,
+        steps: u64,
+        sim_time: f64,
+    ) -> SimReport {
         SimReport {
             scenario: scenario.name.clone(),
             method: method.to_owned(),

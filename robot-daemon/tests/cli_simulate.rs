@@ -65,7 +65,11 @@ fn prints_every_metric_and_writes_trace_and_plot() {
 
     let csv = std::fs::read_to_string(&trace).expect("trace written");
     let rows = csv.lines().count() as u64;
-    assert_eq!(rows, report["sim_steps"].as_u64().expect("steps") + 1, "one row per step plus a header");
+    assert_eq!(
+        rows,
+        report["sim_steps"].as_u64().expect("steps") + 1,
+        "one row per step plus a header"
+    );
     let svg = std::fs::read_to_string(&plot).expect("plot written");
     assert!(svg.contains("<svg"), "not an SVG: {}", &svg[..svg.len().min(80)]);
 }
@@ -96,5 +100,8 @@ fn a_missing_file_and_an_unknown_method_are_clear_errors() {
     let scenario = scenarios().join("fig11.toml");
     let out = simulate(&["--scenario", path_str(&scenario), "--method", "vfh"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("collision-vector"), "lists the methods");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("collision-vector"),
+        "lists the methods"
+    );
 }

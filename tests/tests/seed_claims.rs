@@ -15,7 +15,9 @@ use sim_robot::scenario::Scenario;
 const SEEDS: [u64; 3] = [1, 2, 3];
 
 fn scenario(name: &str) -> Scenario {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../sim-robot/scenarios").join(format!("{name}.toml"));
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../sim-robot/scenarios")
+        .join(format!("{name}.toml"));
     Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -46,7 +48,10 @@ fn fig11_conventional_is_blocked_while_the_new_methods_pass_the_channel() {
         );
         for method in ["distance-rate", "collision-vector"] {
             let r = run(&s, method, seed);
-            assert!(arrived_cleanly(&r), "seed {seed}: {method} should arrive without collision: {r:?}");
+            assert!(
+                arrived_cleanly(&r),
+                "seed {seed}: {method} should arrive without collision: {r:?}"
+            );
         }
     }
 }
@@ -58,7 +63,10 @@ fn fig12_collision_vector_avoids_the_moving_obstacle() {
     for seed in SEEDS {
         let r = run(&s, "collision-vector", seed);
         assert!(arrived_cleanly(&r), "seed {seed}: {r:?}");
-        assert!(r.max_feedback_force > 0.0, "seed {seed}: the obstacle was never felt: {r:?}");
+        assert!(
+            r.max_feedback_force > 0.0,
+            "seed {seed}: the obstacle was never felt: {r:?}"
+        );
     }
 }
 
@@ -73,7 +81,10 @@ fn fig14_potential_field_collides_or_oscillates_where_collision_vector_does_not(
         assert!(arrived_cleanly(&cv), "seed {seed}: collision-vector: {cv:?}");
         let pf = run(&s, "potential-field", seed);
         let worse = pf.collisions > 0 || pf.oscillation_index > 1.5 * cv.oscillation_index + 0.1;
-        assert!(worse, "seed {seed}: potential-field {pf:?} is not worse than collision-vector {cv:?}");
+        assert!(
+            worse,
+            "seed {seed}: potential-field {pf:?} is not worse than collision-vector {cv:?}"
+        );
     }
 }
 

@@ -168,7 +168,11 @@ mod tests {
             rho_o: 1.0,
             ..Gains::SEED_SIMULATION
         };
-        let mut dap = Dap::new(by_name("collision-vector").expect("known"), gains, SonarLayout::default());
+        let mut dap = Dap::new(
+            by_name("collision-vector").expect("known"),
+            gains,
+            SonarLayout::default(),
+        );
         let mut r = [10.7; 16];
         r[0] = 0.4; // 0.6 m straight ahead
         let pose = Isometry2::new(Vector2::zeros(), std::f64::consts::FRAC_PI_2);

@@ -91,11 +91,12 @@ impl Continuity {
 
 /// Every obstacle's collision vector in a scan, nearest first.
 /// `echoes[k]` is transducer k's echo in ring order (see
-/// [`super::sonar::SonarLayout::echoes`]).
-pub fn collision_vectors(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<CollisionVector> {
+/// [`super::sonar::SonarLayout::echoes`]); `half_beam` is the beam's half
+/// opening angle (rad).
+pub fn collision_vectors(echoes: &[Option<Echo>], continuity: Continuity, half_beam: f64) -> Vec<CollisionVector> {
     let mut found: Vec<CollisionVector> = runs(echoes, continuity)
         .iter()
-        .flat_map(|run| obstacles_in_run(run, echoes))
+        .flat_map(|run| obstacles_in_run(run, echoes, half_beam))
         .collect();
     found.sort_by(|a, b| a.distance().total_cmp(&b.distance()));
     found
@@ -129,7 +130,7 @@ fn runs(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<Vec<usize>> {
 
 /// The obstacles in one run: local minima nearest first, each claiming
 /// itself and its free neighbours in the run.
-fn obstacles_in_run(run: &[usize], echoes: &[Option<Echo>]) -> Vec<CollisionVector> {
+fn obstacles_in_run(run: &[usize], echoes: &[Option<Echo>], half_beam: f64) -> Vec<CollisionVector> {
     let whole_ring = run.len() == echoes.len();
     let len = run.len();
     let dist = |i: usize| echoes[run[i]].as_ref().map_or(f64::INFINITY, Echo::distance);
@@ -167,7 +168,7 @@ fn obstacles_in_run(run: &[usize], echoes: &[Option<Echo>]) -> Vec<CollisionVect
         };
         let (left, right) = (side(1), side(-1));
         if let Some(nearest) = echoes[run[i]] {
-            out.push(from_echoes(&nearest, left.as_ref(), right.as_ref()));
+            out.push(from_echoes(&nearest, left.as_ref(), right.as_ref(), half_beam));
         }
     }
     out
@@ -175,27 +176,47 @@ fn obstacles_in_run(run: &[usize], echoes: &[Option<Echo>]) -> Vec<CollisionVect
 
 /// Eq 16–18 for one obstacle: the nearest echo and its neighbours on the
 /// counter-clockwise (left) and clockwise (right) side, where present.
-pub fn from_echoes(nearest: &Echo, left: Option<&Echo>, right: Option<&Echo>) -> CollisionVector {
+///
+/// The seed places each echo on its transducer's axis. A transducer hears
+/// a plane at the point of its cone nearest the plane's normal, so the
+/// neighbours of L_min, whose axes are 22.5° off the normal, really heard
+/// the plane 7.5° off it: on their axes the points sit 7% too close and the
+/// normal tilts by up to 5°. So once the line gives a normal, every echo is
+/// moved to the direction within its cone closest to that normal and the
+/// line fitted again; for a plane this converges to it exactly.
+pub fn from_echoes(nearest: &Echo, left: Option<&Echo>, right: Option<&Echo>, half_beam: f64) -> CollisionVector {
     let case_one = || CollisionVector {
         vector: -nearest.point,
         case: Case::I,
         nearest_sensor: nearest.sensor,
         sensors: vec![nearest.sensor],
     };
-    let (line, case, sensors) = match (left, right) {
-        (Some(l), Some(r)) => ((l.point, r.point), Case::III, vec![nearest.sensor, l.sensor, r.sensor]),
-        (Some(o), None) | (None, Some(o)) => ((nearest.point, o.point), Case::II, vec![nearest.sensor, o.sensor]),
+    let (pair, case, sensors) = match (left, right) {
+        (Some(l), Some(r)) => ((l, r), Case::III, vec![nearest.sensor, l.sensor, r.sensor]),
+        (Some(o), None) | (None, Some(o)) => ((nearest, o), Case::II, vec![nearest.sensor, o.sensor]),
         (None, None) => return case_one(),
     };
-    let Some(foot) = foot_of_perpendicular(Point2::origin(), line.0.into(), line.1.into()) else {
-        return case_one();
-    };
-    let foot = foot.coords;
+    let mut line = (pair.0.point, pair.1.point);
+    let mut foot = Vector2::zeros();
+    for _ in 0..=MAX_CONE_REFINEMENTS {
+        let Some(f) = foot_of_perpendicular(Point2::origin(), line.0.into(), line.1.into()) else {
+            return case_one();
+        };
+        let moved = (f.coords - foot).norm();
+        foot = f.coords;
+        if foot.norm() < 1e-6 {
+            return case_one();
+        }
+        if moved < CONE_TOLERANCE_M {
+            break;
+        }
+        let normal = foot.y.atan2(foot.x);
+        line = (pair.0.towards(normal, half_beam), pair.1.towards(normal, half_beam));
+    }
     // An echo is only heard within the critical angle of the surface normal,
     // so a normal far off the nearest echo's bearing means the points were
     // not on one surface (a corner, two objects): fall back to Case I.
-    let bearing_error = foot.angle(&nearest.point);
-    if foot.norm() < 1e-6 || bearing_error > MAX_NORMAL_OFF_NEAREST {
+    if foot.angle(&nearest.point) > MAX_NORMAL_OFF_NEAREST {
         return case_one();
     }
     // Never claim the obstacle is further than the nearest echo says.
@@ -207,6 +228,13 @@ pub fn from_echoes(nearest: &Echo, left: Option<&Echo>, right: Option<&Echo>) ->
         sensors,
     }
 }
+
+/// Most times the echoes are re-placed in their cones after the first fit;
+/// a plane converges to [`CONE_TOLERANCE_M`] in three or four.
+const MAX_CONE_REFINEMENTS: usize = 8;
+
+/// The foot of the perpendicular moving less than this ends the refinement (m).
+const CONE_TOLERANCE_M: f64 = 1e-7;
 
 /// Largest angle between C and L_min that a single surface can produce:
 /// the 30° critical angle plus the beam's 15° half-width.
@@ -319,21 +347,37 @@ mod tests {
     use super::*;
     use crate::core::sonar::SonarLayout;
 
+    const HALF_BEAM: f64 = 15.0 * std::f64::consts::PI / 180.0;
+
     fn layout() -> SonarLayout {
         SonarLayout::default()
     }
 
+    fn echo(sensor: usize, x: f64, y: f64) -> Echo {
+        let l = layout();
+        let point = Vector2::new(x, y);
+        Echo {
+            sensor,
+            point,
+            origin: l.axis(sensor) * l.mount_radius_m,
+            range: point.norm() - l.mount_radius_m,
+        }
+    }
+
     /// Ranges (from the transducer) that a plane at perpendicular distance
     /// `d` from the centre, normal at bearing `normal` (robot frame,
-    /// pointing from the robot to the plane), gives on a ring of 16: each
-    /// transducer within 30° of the normal hears the point its axis meets.
+    /// pointing from the robot to the plane), gives on a ring of 16 with a
+    /// 15° half-beam: each transducer hears the point of its cone nearest
+    /// the normal, if that point is seen at under 30° incidence.
     fn plane(d: f64, normal: f64) -> Vec<f64> {
         let l = layout();
         (0..l.count)
             .map(|k| {
-                let off = angle_between(l.bearing(k), normal);
-                if off < 30f64.to_radians() {
-                    d / off.cos() - l.mount_radius_m
+                let axis_off = angle_between(l.bearing(k), normal);
+                let incidence = (axis_off - HALF_BEAM).max(0.0);
+                let from_transducer = d - l.mount_radius_m * axis_off.cos();
+                if incidence < 30f64.to_radians() && axis_off < std::f64::consts::FRAC_PI_2 {
+                    from_transducer / incidence.cos()
                 } else {
                     l.max_range_m
                 }
@@ -342,7 +386,7 @@ mod tests {
     }
 
     fn one_vector(ranges: &[f64]) -> CollisionVector {
-        let found = collision_vectors(&layout().echoes(ranges), Continuity::default());
+        let found = collision_vectors(&layout().echoes(ranges), Continuity::default(), HALF_BEAM);
         assert_eq!(found.len(), 1, "one obstacle expected, got {found:?}");
         found.into_iter().next().expect("checked above")
     }
@@ -373,13 +417,16 @@ mod tests {
 
     #[test]
     fn case_two_gives_the_normal_to_a_plane_between_two_axes() {
-        // Normal halfway between transducers 0 and 1 (11.25°): two echoes.
-        let normal = 11.25f64.to_radians();
-        let c = one_vector(&plane(1.5, normal));
+        // A short panel, normal 6° off transducer 0, heard by 0 and 1 only.
+        let normal = 6f64.to_radians();
+        let mut ranges = vec![layout().max_range_m; 16];
+        let full = plane(1.5, normal);
+        ranges[0] = full[0];
+        ranges[1] = full[1];
+        let c = one_vector(&ranges);
         assert_eq!(c.case, Case::II);
-        // Exact on noiseless data: both points lie on the plane.
-        assert!((c.distance() - 1.5).abs() < 1e-9);
-        assert!(angle_between((-c.vector).y.atan2((-c.vector).x), normal) < 1e-9);
+        assert!((c.distance() - 1.5).abs() < 1e-6, "{}", c.distance());
+        assert!(angle_between((-c.vector).y.atan2((-c.vector).x), normal) < 1e-6);
     }
 
     #[test]
@@ -391,28 +438,24 @@ mod tests {
             let c = one_vector(&ranges);
             let expected = if heard >= 3 { Case::III } else { Case::II };
             assert_eq!(c.case, expected, "normal at {deg}°");
-            assert!((c.distance() - 1.0).abs() < 1e-9, "normal at {deg}°: {}", c.distance());
+            assert!((c.distance() - 1.0).abs() < 1e-6, "normal at {deg}°: {}", c.distance());
             let bearing = (-c.vector).y.atan2((-c.vector).x);
-            assert!(angle_between(bearing, normal) < 1e-9, "normal at {deg}°");
+            assert!(angle_between(bearing, normal) < 1e-6, "normal at {deg}°");
         }
     }
 
     #[test]
-    fn case_three_on_a_real_sonar_cone_is_within_the_sensors_error() {
-        // A real transducer hears the nearest point in its cone, not the
-        // point on its axis: 0.2 m off-axis neighbours read a little short
-        // of the axis point. Ranges as a 15° half-cone gives them: the
-        // neighbours at 22.5° hear the plane at 7.5° from the normal.
-        let l = layout();
-        let d = 1.0;
-        let mut r = vec![l.max_range_m; 16];
-        r[0] = d - l.mount_radius_m;
-        r[1] = d / 7.5f64.to_radians().cos() - l.mount_radius_m;
-        r[15] = r[1];
-        let c = one_vector(&r);
-        assert_eq!(c.case, Case::III);
-        assert!((c.distance() - d).abs() < 0.1 * d, "‖C‖ = {}", c.distance());
-        assert!(c.vector.y.abs() < 1e-9 && c.vector.x < 0.0);
+    fn echoes_on_the_axes_alone_would_misplace_the_plane() {
+        // Without moving the echoes within their cones, the neighbours of
+        // L_min put a plane 1 m ahead 7% too close: check the refinement is
+        // what makes it exact.
+        let ranges = plane(1.0, 0.0);
+        let echoes = layout().echoes(&ranges);
+        let (l, r) = (echoes[1].expect("heard"), echoes[15].expect("heard"));
+        let on_axes = foot_of_perpendicular(Point2::origin(), l.point.into(), r.point.into()).expect("distinct");
+        assert!(on_axes.coords.norm() < 0.95, "{}", on_axes.coords.norm());
+        let c = one_vector(&ranges);
+        assert!((c.distance() - 1.0).abs() < 1e-6, "{}", c.distance());
     }
 
     #[test]
@@ -420,7 +463,7 @@ mod tests {
         let mut r = vec![10.7; 16];
         r[4] = 0.5; // left
         r[12] = 0.6; // right
-        let found = collision_vectors(&layout().echoes(&r), Continuity::default());
+        let found = collision_vectors(&layout().echoes(&r), Continuity::default(), HALF_BEAM);
         assert_eq!(found.len(), 2);
         assert_eq!(found[0].nearest_sensor, 4, "nearest first");
     }
@@ -435,10 +478,14 @@ mod tests {
             .map(|k| {
                 let b = l.bearing(k);
                 let cos_off = b.cos().abs().max(b.sin().abs());
-                if k % 4 == 2 { l.max_range_m } else { 1.0 / cos_off - l.mount_radius_m }
+                if k % 4 == 2 {
+                    l.max_range_m
+                } else {
+                    1.0 / cos_off - l.mount_radius_m
+                }
             })
             .collect();
-        let found = collision_vectors(&l.echoes(&ranges), Continuity::default());
+        let found = collision_vectors(&l.echoes(&ranges), Continuity::default(), HALF_BEAM);
         assert_eq!(found.len(), 4, "{found:?}");
         for c in &found {
             assert!((c.distance() - 1.0).abs() < 0.1);
@@ -450,19 +497,10 @@ mod tests {
     #[test]
     fn a_wide_normal_off_the_nearest_echo_falls_back_to_case_one() {
         // Neighbours on a line whose normal is 60° off L_min's bearing.
-        let nearest = Echo {
-            sensor: 0,
-            point: Vector2::new(1.0, 0.0),
-        };
-        let left = Echo {
-            sensor: 1,
-            point: Vector2::new(1.0, 0.1),
-        };
-        let right = Echo {
-            sensor: 15,
-            point: Vector2::new(2.0, -0.477),
-        };
-        let c = from_echoes(&nearest, Some(&left), Some(&right));
+        let nearest = echo(0, 1.0, 0.0);
+        let left = echo(1, 1.0, 0.1);
+        let right = echo(15, 2.0, -0.477);
+        let c = from_echoes(&nearest, Some(&left), Some(&right), HALF_BEAM);
         assert_eq!(c.case, Case::I);
     }
 
@@ -473,7 +511,10 @@ mod tests {
         assert_eq!(t.rates(&[(0.0, 1.0), (3.0, 2.0)], 0.25, &g), vec![0.0, 0.0]);
         // Both moved a little; a third appears opposite.
         let r = t.rates(&[(3.1, 1.9), (0.05, 0.9), (-1.6, 4.0)], 0.25, &g);
-        assert!((r[0] + 0.4).abs() < 1e-9 && (r[1] + 0.4).abs() < 1e-9 && r[2] == 0.0, "{r:?}");
+        assert!(
+            (r[0] + 0.4).abs() < 1e-9 && (r[1] + 0.4).abs() < 1e-9 && r[2] == 0.0,
+            "{r:?}"
+        );
         // Across the ±π seam.
         let mut t = ObstacleTracker::default();
         t.rates(&[(3.1, 1.0)], 0.25, &g);

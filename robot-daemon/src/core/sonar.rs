@@ -18,6 +18,9 @@ pub struct SonarLayout {
     pub min_range_m: f64,
     /// The range a sensor reports when it hears no echo (m).
     pub max_range_m: f64,
+    /// Half the beam's opening angle (rad): an echo may come from anywhere
+    /// within this angle of the axis.
+    pub beam_half_angle_rad: f64,
 }
 
 impl Default for SonarLayout {
@@ -28,6 +31,7 @@ impl Default for SonarLayout {
             mount_radius_m: 0.2,
             min_range_m: 0.15,
             max_range_m: 10.7,
+            beam_half_angle_rad: 15f64.to_radians(),
         }
     }
 }
@@ -40,12 +44,37 @@ pub struct Echo {
     /// The echo point, from the robot centre, on the transducer's axis (the
     /// sonar cannot tell where in its cone the echo came from).
     pub point: Vector2<f64>,
+    /// Where the transducer sits, from the robot centre.
+    pub origin: Vector2<f64>,
+    /// The range it reported, from the transducer (m).
+    pub range: f64,
 }
 
 impl Echo {
     /// Distance from the robot centre to the echo point.
     pub fn distance(&self) -> f64 {
         self.point.norm()
+    }
+
+    /// The echo placed in the direction inside the beam (`half_beam` either
+    /// side of the axis) closest to `bearing`: where a surface whose normal
+    /// points along `bearing` reflected it, since a transducer hears a plane
+    /// at its point of least incidence within the cone.
+    pub fn towards(&self, bearing: f64, half_beam: f64) -> Vector2<f64> {
+        let axis = self.origin.y.atan2(self.origin.x);
+        let off = wrap(bearing - axis).clamp(-half_beam, half_beam);
+        let dir = axis + off;
+        self.origin + self.range * Vector2::new(dir.cos(), dir.sin())
+    }
+}
+
+/// An angle wrapped into (−π, π].
+pub fn wrap(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI {
+        w - std::f64::consts::TAU
+    } else {
+        w
     }
 }
 
@@ -75,6 +104,8 @@ impl SonarLayout {
         heard.then(|| Echo {
             sensor: k,
             point: self.axis(k) * (self.mount_radius_m + range),
+            origin: self.axis(k) * self.mount_radius_m,
+            range,
         })
     }
 
@@ -217,7 +248,11 @@ mod tests {
         // Now inside the blanking distance: the sensor hears nothing.
         let max = l.max_range_m;
         assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2]);
-        assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2], "median says gone, the hold keeps it");
+        assert_eq!(
+            f.apply(&l, &[max], 0.25),
+            vec![0.2],
+            "median says gone, the hold keeps it"
+        );
         // Held for HOLD_FOR_S = 1 s: four scans at 0.25 s in all.
         for _ in 0..3 {
             assert_eq!(f.apply(&l, &[max], 0.25), vec![0.2]);

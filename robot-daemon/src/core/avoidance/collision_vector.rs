@@ -22,7 +22,11 @@ impl Avoidance for CollisionVectorMethod {
     }
 
     fn repulsions(&mut self, input: &AvoidanceInput<'_>) -> Vec<Repulsion> {
-        let vectors = collision_vectors(&input.layout.echoes(input.ranges), Continuity::default());
+        let vectors = collision_vectors(
+            &input.layout.echoes(input.ranges),
+            Continuity::default(),
+            input.layout.beam_half_angle_rad,
+        );
         let bearings: Vec<(f64, f64)> = vectors
             .iter()
             .map(|c| {
@@ -36,13 +40,11 @@ impl Avoidance for CollisionVectorMethod {
             .zip(rates)
             .map(|(c, rate)| (closing_influence(input, rate), c, rate))
             .filter(|(rho, c, _)| c.distance() < *rho)
-            .map(|(rho, c, rate)| {
-                Repulsion {
-                    push: spring(input.gains.k_o, rho, c.vector) - input.gains.d_o * rate * c.unit(),
-                    damping: 0.0,
-                    along: c.vector,
-                    sensors: c.sensors,
-                }
+            .map(|(rho, c, rate)| Repulsion {
+                push: spring(input.gains.k_o, rho, c.vector) - input.gains.d_o * rate * c.unit(),
+                damping: 0.0,
+                along: c.vector,
+                sensors: c.sensors,
             })
             .collect()
     }
