@@ -6,7 +6,7 @@
 
 use nalgebra::{Isometry2, Point2, Vector2};
 use robot_daemon::core::detect::{Case, Continuity, angle_between, collision_vectors};
-use robot_daemon::core::sonar::SonarLayout;
+use robot_daemon::core::sonar::{ScanFilter, SonarLayout};
 use sim_robot::geometry::Shape;
 use sim_robot::sonar::{SonarConfig, SonarRing};
 use sim_robot::world::{Obstacle, World};
@@ -67,32 +67,32 @@ fn a_plane_at_any_angle_gives_its_normal() {
 
 #[test]
 fn a_plane_in_noisy_scans_is_within_the_sonars_error() {
-    // The ring's default noise is 1 cm + 1% of range: over many scans the
-    // normal stays within a few degrees and the distance within 5 cm.
+    // The ring's default noise (1 cm + 1% of range, rare spurious and
+    // multipath readings) through the DAP's own scan filter: the normal and
+    // distance stay within the sonar's error in nearly every scan.
     let config = SonarConfig::default();
     let mut ring = SonarRing::new(config.clone(), 11);
     let l = layout(&config);
+    let mut filter = ScanFilter::default();
     let normal = 20f64.to_radians();
     let world = wall(1.2, normal);
-    let mut worst = (0.0f64, 0.0f64);
-    for t in 0..200 {
-        let ranges = ring.scan(&world, &Isometry2::identity(), t as f64 * 0.05);
+    let mut bearing_errors = Vec::new();
+    let mut distance_errors = Vec::new();
+    for t in 0..400 {
+        let raw = ring.scan(&world, &Isometry2::identity(), t as f64 * 0.05);
+        let ranges = filter.apply(&l, &raw, 0.05);
         let found = collision_vectors(&l.echoes(&ranges), Continuity::default(), l.beam_half_angle_rad);
-        let Some(c) = found.iter().find(|c| c.case != Case::I) else {
-            continue;
-        };
+        let c = found.first().expect("the wall is always heard");
         let towards = -c.vector;
-        worst.0 = worst
-            .0
-            .max(angle_between(towards.y.atan2(towards.x), normal).to_degrees());
-        worst.1 = worst.1.max((c.distance() - 1.2).abs());
+        bearing_errors.push(angle_between(towards.y.atan2(towards.x), normal).to_degrees());
+        distance_errors.push((c.distance() - 1.2).abs());
     }
-    assert!(
-        worst.0 < 8.0 && worst.1 < 0.08,
-        "worst bearing error {:.1}°, distance error {:.3} m",
-        worst.0,
-        worst.1
-    );
+    let p95 = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() * 95 / 100]
+    };
+    let (b95, d95) = (p95(&mut bearing_errors), p95(&mut distance_errors));
+    assert!(b95 < 5.0 && d95 < 0.05, "95th percentile: bearing {b95:.1}°, distance {d95:.3} m");
 }
 
 #[test]

@@ -15,6 +15,10 @@ const MAX_PLOT_W: f64 = 800.0;
 const MAX_PLOT_H: f64 = 700.0;
 /// Pixels around the plot area: title, margins, axis labels.
 const TITLE_H: u32 = 30;
+/// Room kept for the legend (px): its width beside a tall scene, its height
+/// above a wide one.
+const LEGEND_W: u32 = 210;
+const LEGEND_H: u32 = 215;
 const MARGIN: u32 = 10;
 const X_LABEL_H: u32 = 40;
 const Y_LABEL_W: u32 = 55;
@@ -136,12 +140,23 @@ impl TrajectoryPlot<'_> {
 
     /// Render the plot as an SVG document.
     pub fn to_svg(&self) -> Result<String, PlotError> {
-        let (lo, hi) = self.bounds().padded();
+        let (lo, mut hi) = self.bounds().padded();
         let (dx, dy) = (hi.x - lo.x, hi.y - lo.y);
         // One scale for both axes: metres look like metres.
         let px_per_m = (MAX_PLOT_W / dx).min(MAX_PLOT_H / dy);
-        let plot_w = (dx * px_per_m).round().max(1.0) as u32;
-        let plot_h = (dy * px_per_m).round().max(1.0) as u32;
+        let mut plot_w = (dx * px_per_m).round().max(1.0) as u32;
+        let mut plot_h = (dy * px_per_m).round().max(1.0) as u32;
+        // The legend gets space of its own, beside a tall scene or above a
+        // wide one, so that it never hides what happened.
+        let legend_position = if plot_h >= LEGEND_H {
+            plot_w += LEGEND_W;
+            hi.x += f64::from(LEGEND_W) / px_per_m;
+            SeriesLabelPosition::UpperRight
+        } else {
+            plot_h += LEGEND_H;
+            hi.y += f64::from(LEGEND_H) / px_per_m;
+            SeriesLabelPosition::UpperLeft
+        };
         let width = plot_w + Y_LABEL_W + 2 * MARGIN;
         let height = plot_h + X_LABEL_H + 2 * MARGIN + TITLE_H;
         let mut svg = String::new();
@@ -176,7 +191,7 @@ impl TrajectoryPlot<'_> {
             self.draw_markers(&mut chart)?;
             chart
                 .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
+                .position(legend_position)
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK.mix(0.3))
                 .label_font(("sans-serif", 15))
