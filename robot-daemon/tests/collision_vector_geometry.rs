@@ -92,7 +92,10 @@ fn a_plane_in_noisy_scans_is_within_the_sonars_error() {
         v[v.len() * 95 / 100]
     };
     let (b95, d95) = (p95(&mut bearing_errors), p95(&mut distance_errors));
-    assert!(b95 < 5.0 && d95 < 0.05, "95th percentile: bearing {b95:.1}°, distance {d95:.3} m");
+    assert!(
+        b95 < 5.0 && d95 < 0.05,
+        "95th percentile: bearing {b95:.1}°, distance {d95:.3} m"
+    );
 }
 
 #[test]
