@@ -77,6 +77,7 @@ impl Servo {
     /// One servo period: integrates the virtual dynamics over `dt` from the
     /// current virtual velocity and drives the base towards it.
     pub fn step(&mut self, dynamics: &VirtualDynamics, heading: f64, dt: f64) -> DriveCommand {
+        let dt = usable_period(dt);
         let wanted = dynamics.integrate(self.velocity, dt);
         self.track(wanted, heading, dt)
     }
@@ -84,6 +85,7 @@ impl Servo {
     /// One servo period that brakes towards standstill at `decel` (m/s²),
     /// whatever the planner asks: the watchdog's and e-stop's path.
     pub fn brake(&mut self, decel: f64, heading: f64, dt: f64) -> DriveCommand {
+        let dt = usable_period(dt);
         let speed = self.velocity.norm();
         let slower = (speed - decel * dt).max(0.0);
         let wanted = if speed > 0.0 {
@@ -97,13 +99,13 @@ impl Servo {
     /// Drives the control point towards `wanted` (world frame) within limits.
     fn track(&mut self, wanted: Vector2<f64>, heading: f64, dt: f64) -> DriveCommand {
         let l = &self.limits;
+        // Without a heading there is no direction to drive in, and a
+        // non-finite request is no request: brake to a stop.
+        let lost = !heading.is_finite() || !wanted.iter().all(|c| c.is_finite());
+        let heading = if heading.is_finite() { heading } else { 0.0 };
         let h = Vector2::new(heading.cos(), heading.sin());
         let n = Vector2::new(-h.y, h.x);
-        let wanted = if wanted.iter().all(|c| c.is_finite()) {
-            wanted
-        } else {
-            Vector2::zeros()
-        };
+        let wanted = if lost { Vector2::zeros() } else { wanted };
 
         let u_max = l.max_speed_mps;
         let w_max = l.max_turn_rate_rps;
@@ -128,6 +130,12 @@ impl Servo {
         };
         self.last
     }
+}
+
+/// A servo period that is safe to compute with: a negative, NaN or
+/// infinite period (a clock gone wrong) counts as no time at all.
+fn usable_period(dt: f64) -> f64 {
+    if dt.is_finite() && dt > 0.0 { dt } else { 0.0 }
 }
 
 /// Moves `from` towards `to` by at most `max_step`.
@@ -200,6 +208,23 @@ mod tests {
         let mut s = Servo::new(l, 0.2, 0.35);
         let c = s.step(&pull(Vector2::new(1.0, 0.0)), 0.0, 0.1);
         assert!((c.u - 0.1).abs() < 1e-12, "1 m/s² for 0.1 s");
+    }
+
+    #[test]
+    fn a_lost_heading_stops_the_base() {
+        let mut s = Servo::new(limits(), 0.2, 0.35);
+        let c = s.step(&pull(Vector2::new(0.5, 0.2)), f64::NAN, 0.01);
+        assert_eq!((c.u, c.omega), (0.0, 0.0));
+    }
+
+    #[test]
+    fn a_clock_gone_wrong_changes_nothing_and_does_not_panic() {
+        let mut s = Servo::new(limits(), 0.2, 0.35);
+        let moving = s.step(&pull(Vector2::new(0.5, 0.0)), 0.0, 0.01);
+        for dt in [-0.01, f64::NAN, f64::INFINITY, 0.0] {
+            let c = s.step(&pull(Vector2::new(-1.0, 0.0)), 0.0, dt);
+            assert_eq!(c.u, moving.u, "dt = {dt}");
+        }
     }
 
     #[test]
