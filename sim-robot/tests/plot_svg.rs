@@ -40,11 +40,12 @@ fn svg_contains_expected_elements() {
     assert!(svg.matches("<circle").count() >= discs.len());
     assert!(svg.matches("<polygon").count() >= 2);
     assert!(svg.matches("<polyline").count() >= 4);
-    // Equal aspect: data spans 6.5 × 7.5 m (with margins), so the SVG is
-    // taller than wide.
+    // Equal aspect: data spans 6.5 × 7.5 m (with margins), so the SVG less
+    // the 210 px the legend gets beside a tall scene is taller than wide.
     let w: f64 = attr(&svg, "width");
     let h: f64 = attr(&svg, "height");
-    assert!(h > w * 0.9, "{w} x {h}");
+    assert!(h > (w - 210.0) * 0.9, "{w} x {h}");
+    assert!(w > h, "the legend is beside the scene, not over it: {w} x {h}");
 }
 
 fn attr(svg: &str, name: &str) -> f64 {
