@@ -10,7 +10,7 @@
 //!
 //! ```toml
 //! name = "fig11-two-obstacles"   # required, non-empty
-//! duration_s = 120.0             # required, > 0: simulated time limit
+//! duration_s = 120.0             # required, 0 < d <= 3600: simulated time limit
 //! seed = 1                       # optional (default 0): noise seed
 //!
 //! [robot]                        # required
@@ -424,12 +424,23 @@ fn points_in(
         .collect()
 }
 
+/// Longest simulated time a scenario may ask for (s): an hour of 10 ms
+/// servo periods is a 36 MB trace.
+pub const MAX_DURATION_S: f64 = 3600.0;
+
 impl RawScenario {
     fn validate(self, ctx: &Ctx) -> Result<Scenario, ScenarioError> {
         if self.name.get_ref().trim().is_empty() {
             return Err(ctx.invalid(self.name.span(), "name", "must not be empty"));
         }
         let duration_s = number(ctx, &self.duration_s, "duration_s", Sign::Positive)?;
+        if duration_s > MAX_DURATION_S {
+            return Err(ctx.invalid(
+                self.duration_s.span(),
+                "duration_s",
+                "must be at most 3600 s: a run is kept in memory, one row per servo period",
+            ));
+        }
         let r = &self.robot;
         let robot = RobotSpec {
             start: point(ctx, &r.start, "robot.start")?,

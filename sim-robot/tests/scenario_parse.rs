@@ -172,6 +172,7 @@ fn semantic_errors() {
             0,
         ),
         ("duration_s = 120.0", "duration_s = -1.0", "duration_s", 2),
+        ("duration_s = 120.0", "duration_s = 1e12", "duration_s", 2),
         ("[gains] ", "[gains]\nm_s = 0.0\n", "gains.m_s", 30),
         ("[sonar] ", "[sonar]\nmax_range_m = 0.1\n", "sonar.max_range_m", 31),
         ("speed_mps = 0.2", "speed_mps = nan", "obstacle[3].path.speed_mps", 27),
@@ -183,7 +184,6 @@ fn semantic_errors() {
         if want_line > 0 {
             assert_eq!(line, want_line, "{msg}");
         }
-        eprintln!("{msg}");
         assert!(msg.starts_with("scenarios/x.toml:"), "{msg}");
     }
 }
