@@ -8,6 +8,13 @@
 //! the robot in place, a backward one reverses it: a robot held still by an
 //! obstacle can always turn away or back off.
 //!
+//! A point ahead of the axle makes the robot turn to face where it is asked
+//! to go, so asked to back away it would first turn round on the spot, the
+//! slowest way out when something comes at it. While the request points
+//! more than 120° off the heading, P moves to a distance `b` *behind* the
+//! axle (ω = −v·n / b) and the robot backs away straight, until the request
+//! comes within 60° of the heading again.
+//!
 //! After the limits, the virtual velocity is set to what P actually does, so
 //! the impedance never winds up against a limit it cannot see.
 
@@ -49,7 +56,18 @@ pub struct Servo {
     wheel_base_m: f64,
     velocity: Vector2<f64>,
     last: DriveCommand,
+    reversing: bool,
 }
+
+/// |cos| of the angle between the request and the heading beyond which the
+/// control point changes ends: behind when the request is more than 120°
+/// off the heading, ahead again when it is less than 60° off.
+const REVERSE_COS: f64 = 0.5;
+
+/// Slowest request that moves the control point behind (m/s): a robot
+/// pressed against an obstacle sees small requests flip back and forth,
+/// and must not flip its turning direction with them.
+const REVERSE_MIN_SPEED_MPS: f64 = 0.05;
 
 impl Servo {
     /// A servo for a base with the given limits, control-point offset `b`
@@ -61,6 +79,7 @@ impl Servo {
             wheel_base_m,
             velocity: Vector2::zeros(),
             last: DriveCommand::default(),
+            reversing: false,
         }
     }
 
@@ -106,11 +125,19 @@ impl Servo {
         let h = Vector2::new(heading.cos(), heading.sin());
         let n = Vector2::new(-h.y, h.x);
         let wanted = if lost { Vector2::zeros() } else { wanted };
+        let along = wanted.dot(&h);
+        let speed = wanted.norm();
+        if along < -REVERSE_COS * speed && speed >= REVERSE_MIN_SPEED_MPS {
+            self.reversing = true;
+        } else if along > REVERSE_COS * speed {
+            self.reversing = false;
+        }
+        let offset = if self.reversing { -self.offset_m } else { self.offset_m };
 
         let u_max = l.max_speed_mps;
         let w_max = l.max_turn_rate_rps;
-        let mut u = wanted.dot(&h).clamp(-u_max, u_max);
-        let mut omega = (wanted.dot(&n) / self.offset_m).clamp(-w_max, w_max);
+        let mut u = along.clamp(-u_max, u_max);
+        let mut omega = (wanted.dot(&n) / offset).clamp(-w_max, w_max);
         u = step_towards(self.last.u, u, l.max_accel_mps2 * dt);
         omega = step_towards(self.last.omega, omega, l.max_turn_accel_rps2 * dt);
 
@@ -121,7 +148,7 @@ impl Servo {
             (u, omega, v_right, v_left) = (u * k, omega * k, v_right * k, v_left * k);
         }
 
-        self.velocity = u * h + omega * self.offset_m * n;
+        self.velocity = u * h + omega * offset * n;
         self.last = DriveCommand {
             u,
             omega,
@@ -190,6 +217,25 @@ mod tests {
         let mut s = Servo::new(limits(), 0.2, 0.35);
         let c = s.step(&pull(Vector2::new(-0.3, 0.0)), 0.0, 0.01);
         assert!((c.u + 0.3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn asked_to_back_away_it_reverses_straight_instead_of_turning_round() {
+        let mut s = Servo::new(limits(), 0.2, 0.35);
+        // Away and a little to the left: a front control point would turn
+        // the robot left towards the request; a rear one turns it right so
+        // the back faces the request.
+        let c = s.step(&pull(Vector2::new(-0.3, 0.05)), 0.0, 0.01);
+        assert!(c.u < -0.29, "{c:?}");
+        assert!(c.omega < 0.0, "the tail swings towards the request: {c:?}");
+        // It keeps reversing while the request stays behind.
+        let mut heading = 0.0;
+        for _ in 0..200 {
+            let c = s.step(&pull(Vector2::new(-0.3, 0.05)), heading, 0.01);
+            heading += c.omega * 0.01;
+        }
+        assert!(s.last().u < 0.0);
+        assert!(heading.abs() < 0.5, "no turning round: heading {heading}");
     }
 
     #[test]
