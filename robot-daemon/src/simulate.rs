@@ -483,3 +483,93 @@ impl Metrics {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OPEN_FIELD: &str = r#"
+name = "open"
+duration_s = 60.0
+[robot]
+start = [0.0, 0.0]
+[operator]
+waypoints = [[10.0, 0.0]]
+[[obstacle]]
+circle = { center = [5.0, 1.0], radius = 0.5 }
+"#;
+
+    fn metrics() -> (Scenario, World, Metrics) {
+        let s = Scenario::parse(OPEN_FIELD, "open.toml").expect("valid");
+        let w = s.world();
+        let route = [Point2::origin(), Point2::new(10.0, 0.0)];
+        let m = Metrics::new(&s, &w, &route, s.start_pose());
+        (s, w, m)
+    }
+
+    fn at(x: f64, y: f64) -> Isometry2<f64> {
+        Isometry2::new(Vector2::new(x, y), 0.0)
+    }
+
+    fn still() -> Observed {
+        Observed {
+            omega: 0.0,
+            feedback: Vector2::zeros(),
+        }
+    }
+
+    #[test]
+    fn standing_still_for_over_five_seconds_is_a_stall_and_a_crawl_is_not() {
+        let (_, w, mut m) = metrics();
+        for k in 1..=490 {
+            m.observe(&w, &at(1.0, 0.0), &still(), k as f64 * 0.01);
+        }
+        assert!(!m.stalled, "4.9 s is not yet a stall");
+        for k in 491..=520 {
+            m.observe(&w, &at(1.0, 0.0), &still(), k as f64 * 0.01);
+        }
+        assert!(m.stalled);
+
+        // 2 cm/s is slow but not a stall.
+        let (_, w, mut m) = metrics();
+        for k in 1..=1000 {
+            m.observe(&w, &at(0.0002 * k as f64, 0.0), &still(), k as f64 * 0.01);
+        }
+        assert!(!m.stalled);
+    }
+
+    #[test]
+    fn contact_onsets_clearance_and_path_are_counted_once_each() {
+        let (_, w, mut m) = metrics();
+        // Drive through the circle at x = 5 (surface at y = 0.5, robot 0.2).
+        for k in 1..=1000 {
+            let x = 0.01 * k as f64;
+            m.observe(&w, &at(x, 0.6), &still(), k as f64 * 0.01);
+        }
+        assert_eq!(m.collisions, 1, "one onset, however long the contact");
+        // Closest at x = 5: 0.4 m from the centre, radii 0.5 and 0.2.
+        assert!((m.min_clearance + 0.3).abs() < 1e-9, "{}", m.min_clearance);
+        // The first step jumps from the start to (0.01, 0.6).
+        let expected = 0.01f64.hypot(0.6) + 9.99;
+        assert!((m.path_length - expected).abs() < 1e-9, "{}", m.path_length);
+        // The robot drove 0.6 m beside the route all along.
+        let rmse = (m.squared_error / m.samples as f64).sqrt();
+        assert!((rmse - 0.6).abs() < 0.01, "{rmse}");
+    }
+
+    #[test]
+    fn oscillation_counts_reversals_of_significant_turn_rates() {
+        let (_, w, mut m) = metrics();
+        let omegas = [0.2, -0.2, 0.01, -0.01, 0.3, 0.3, -0.1];
+        for (k, &omega) in omegas.iter().enumerate() {
+            let step = Observed {
+                omega,
+                feedback: Vector2::new(3.0, 4.0),
+            };
+            m.observe(&w, &at(0.1 * (k + 1) as f64, 0.0), &step, (k + 1) as f64 * 0.01);
+        }
+        // +0.2 → −0.2 → (small ones ignored) → +0.3 → −0.1: three reversals.
+        assert_eq!(m.reversals, 3);
+        assert_eq!(m.max_feedback, 5.0);
+    }
+}
