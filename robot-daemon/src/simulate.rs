@@ -83,7 +83,8 @@ pub struct SimReport {
     pub path_length_m: f64,
     /// RMS distance from the robot centre to the operator's route (m).
     pub tracking_rmse_m: f64,
-    /// Slower than 1 cm/s for over 5 s away from the goal.
+    /// Away from the goal, got less than 5 cm further in some 5 s: slower
+    /// than 1 cm/s on average, or rocking on the spot.
     pub stalled: bool,
     /// Reversals of ω with |ω| > 0.05 rad/s per metre travelled.
     pub oscillation_index: f64,
@@ -369,7 +370,7 @@ struct Metrics {
     path_length: f64,
     squared_error: f64,
     samples: u64,
-    window: std::collections::VecDeque<(f64, f64)>,
+    window: std::collections::VecDeque<(f64, Point2<f64>)>,
     stalled: bool,
     last_turn_sign: f64,
     reversals: u32,
@@ -396,7 +397,7 @@ impl Metrics {
             path_length: 0.0,
             squared_error: 0.0,
             samples: 0,
-            window: std::collections::VecDeque::from([(0.0, 0.0)]),
+            window: std::collections::VecDeque::from([(0.0, position)]),
             stalled: false,
             last_turn_sign: 0.0,
             reversals: 0,
@@ -424,17 +425,19 @@ impl Metrics {
         self.squared_error += e * e;
         self.samples += 1;
 
-        // Stalled: over some window of STALL_TIME_S the robot travelled
-        // less than it would at STALL_SPEED_MPS. A window, not per-step
-        // speeds, so that a crawl at about 1 cm/s is judged on its average.
-        self.window.push_back((now, self.path_length));
+        // Stalled: over some window of STALL_TIME_S the robot got less far
+        // than STALL_SPEED_MPS would take it. Net displacement, not path
+        // length, so that rocking on the spot counts as standing still, and
+        // a window, not per-step speeds, so that a crawl is judged on its
+        // average.
+        self.window.push_back((now, position));
         while self.window.len() > 1 && self.window[1].0 <= now - STALL_TIME_S {
             self.window.pop_front();
         }
-        if let Some(&(since, travelled)) = self.window.front() {
+        if let Some(&(since, then)) = self.window.front() {
             let away = (position - self.goal).norm() > self.goal_tolerance;
             let long_enough = now - since >= STALL_TIME_S;
-            self.stalled |= away && long_enough && self.path_length - travelled < STALL_SPEED_MPS * (now - since);
+            self.stalled |= away && long_enough && (position - then).norm() < STALL_SPEED_MPS * (now - since);
         }
 
         if omega.abs() > OSCILLATION_OMEGA_RPS {
@@ -536,6 +539,15 @@ circle = { center = [5.0, 1.0], radius = 0.5 }
             m.observe(&w, &at(0.0002 * k as f64, 0.0), &still(), k as f64 * 0.01);
         }
         assert!(!m.stalled);
+
+        // Rocking 20 cm back and forth for 6 s goes nowhere: a stall.
+        let (_, w, mut m) = metrics();
+        for k in 1..=600 {
+            let x = 1.0 + 0.1 * (k as f64 * 0.05).sin();
+            m.observe(&w, &at(x, 0.0), &still(), k as f64 * 0.01);
+        }
+        assert!(m.path_length > 1.0);
+        assert!(m.stalled);
     }
 
     #[test]

@@ -35,6 +35,29 @@ fn arrived_cleanly(r: &SimReport) -> bool {
     r.reached_goal && r.collisions == 0
 }
 
+/// The scenario with every obstacle force switched off: the control that
+/// shows the figure's obstacles are really in the way.
+fn blind(s: &Scenario) -> Scenario {
+    let mut s = s.clone();
+    s.gains.k_o = Some(0.0);
+    s.gains.d_o = Some(0.0);
+    s
+}
+
+/// The controls: in Figs. 12 and 14 the obstacles are squarely in the way
+/// of a robot that ignores them; Fig. 11's channel is on the route and a
+/// blind robot passes it untouched, so a method that stalls there stalls by
+/// its own doing.
+#[test]
+fn the_figures_obstacles_are_really_in_the_way() {
+    for name in ["fig12", "fig14"] {
+        let r = run(&blind(&scenario(name)), "collision-vector", 1);
+        assert!(r.collisions > 0 && r.min_clearance_m < -0.1, "{name}: {r:?}");
+    }
+    let r = run(&blind(&scenario("fig11")), "collision-vector", 1);
+    assert!(arrived_cleanly(&r) && !r.stalled, "fig11: {r:?}");
+}
+
 /// Fig. 11: between two obstacles the conventional impedance (damping the
 /// whole velocity) stalls or never arrives; eq 15 and eq 19 get through.
 #[test]

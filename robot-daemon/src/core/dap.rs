@@ -6,7 +6,7 @@ use nalgebra::{Isometry2, Vector2};
 
 use super::avoidance::{Avoidance, AvoidanceInput, Repulsion};
 use super::gains::Gains;
-use super::impedance::{VirtualDynamics, attraction_dynamics};
+use super::impedance::{VirtualDynamics, acceleration, attraction, attraction_dynamics};
 use super::reference::{Reference, reference};
 use super::sonar::{ScanFilter, SonarLayout};
 
@@ -50,7 +50,45 @@ pub struct DapOutput {
     pub acceleration: Vector2<f64>,
     /// The force law the servo integrates until the next cycle, world frame.
     pub dynamics: VirtualDynamics,
+    /// Why this cycle refused its input and brakes instead, if it did.
+    pub fault: Option<DapFault>,
 }
+
+/// Input a DAP cycle cannot plan with. The cycle then brakes (the robot
+/// never moves on input it cannot trust), keeps its histories as they were,
+/// and counts the fault.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum DapFault {
+    /// The scan does not have one reading per transducer.
+    #[error("sonar scan has {got} readings but the ring has {expected} transducers")]
+    ScanLength {
+        /// Readings received.
+        got: usize,
+        /// Transducers in the layout.
+        expected: usize,
+    },
+    /// A reading that is not a range the sensor can report.
+    #[error("sonar transducer {sensor} reported {value} m, which is not a range it can measure")]
+    BadReading {
+        /// The transducer.
+        sensor: usize,
+        /// What it reported.
+        value: f64,
+    },
+    /// The time since the last cycle is not a positive finite number.
+    #[error("DAP period of {0} s is not a positive, finite time")]
+    BadPeriod(f64),
+    /// The pose or velocity estimate is not finite.
+    #[error("robot pose or velocity estimate is not finite")]
+    BadState,
+    /// The operator command is not finite.
+    #[error("operator command is not finite")]
+    BadCommand,
+}
+
+/// Time constant of the braking law a faulted cycle hands the servo (s);
+/// the servo's deceleration limit bounds it further.
+const FAULT_BRAKE_S: f64 = 0.1;
 
 /// The planner: an avoidance method, the gains and the sonar filter.
 pub struct Dap {
@@ -58,6 +96,7 @@ pub struct Dap {
     gains: Gains,
     layout: SonarLayout,
     filter: ScanFilter,
+    faults: u64,
 }
 
 impl Dap {
@@ -68,7 +107,13 @@ impl Dap {
             gains,
             layout,
             filter: ScanFilter::default(),
+            faults: 0,
         }
+    }
+
+    /// Cycles refused since the planner was made.
+    pub fn faults(&self) -> u64 {
+        self.faults
     }
 
     /// The method's name.
@@ -103,7 +148,30 @@ impl Dap {
         let position = input.pose.translation.vector.into();
         let r = reference(&input.pose, input.command.x_d, input.command.v_d);
         let mut dynamics = attraction_dynamics(&g, position, &r);
-        let attraction = dynamics.force_at(input.velocity);
+        let attraction = attraction(&g, position, input.velocity, &r);
+
+        if let Some(fault) = self.check(input) {
+            self.faults += 1;
+            let brake = VirtualDynamics {
+                drive: Vector2::zeros(),
+                damping: g.m_s / FAULT_BRAKE_S,
+                mass: g.m_s,
+            };
+            let v = if input.velocity.iter().all(|c| c.is_finite()) {
+                input.velocity
+            } else {
+                Vector2::zeros()
+            };
+            return DapOutput {
+                reference: r,
+                attraction,
+                repulsions: Vec::new(),
+                feedback_force: Vector2::zeros(),
+                acceleration: brake.acceleration_at(v),
+                dynamics: brake,
+                fault: Some(fault),
+            };
+        }
 
         let ranges = self.filter.apply(&self.layout, input.ranges, input.dt);
         let heading = input.pose.rotation.angle();
@@ -126,11 +194,51 @@ impl Dap {
         DapOutput {
             reference: r,
             attraction,
-            acceleration: dynamics.acceleration_at(input.velocity),
+            acceleration: acceleration(&g, attraction, input.pose.rotation * feedback_force),
             repulsions,
             feedback_force,
             dynamics,
+            fault: None,
         }
+    }
+
+    /// The first reason not to trust this cycle's input, if any.
+    fn check(&self, input: &DapInput<'_>) -> Option<DapFault> {
+        if !(input.dt.is_finite() && input.dt > 0.0) {
+            return Some(DapFault::BadPeriod(input.dt));
+        }
+        let pose = &input.pose;
+        let state = [
+            pose.translation.x,
+            pose.translation.y,
+            pose.rotation.re,
+            pose.rotation.im,
+        ];
+        if !state.iter().chain(input.velocity.iter()).all(|c| c.is_finite()) {
+            return Some(DapFault::BadState);
+        }
+        let c = &input.command;
+        if !c.x_d.iter().chain(c.v_d.iter()).all(|v| v.is_finite()) {
+            return Some(DapFault::BadCommand);
+        }
+        if input.ranges.len() != self.layout.count {
+            return Some(DapFault::ScanLength {
+                got: input.ranges.len(),
+                expected: self.layout.count,
+            });
+        }
+        // Readings between 0 and the blanking distance are the sensor's own
+        // "too close to tell" and count as no echo; anything else outside
+        // [0, max range] did not come from a working transducer.
+        let ceiling = self.layout.max_range_m + 0.01;
+        input
+            .ranges
+            .iter()
+            .position(|r| !(r.is_finite() && (0.0..=ceiling).contains(r)))
+            .map(|sensor| DapFault::BadReading {
+                sensor,
+                value: input.ranges[sensor],
+            })
     }
 }
 
@@ -160,6 +268,86 @@ mod tests {
         // F_m = 2·0.0375 + 10·0.15 = 1.575 N; ẍ = 0.1575 m/s².
         assert!((out.attraction - Vector2::new(1.575, 0.0)).norm() < 1e-12);
         assert!((out.acceleration - Vector2::new(0.1575, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn input_it_cannot_trust_brakes_counts_and_keeps_the_histories() {
+        let mut dap = Dap::new(
+            by_name("collision-vector").expect("known"),
+            Gains::SEED_SIMULATION,
+            SonarLayout::default(),
+        );
+        let good = DapInput {
+            pose: Isometry2::new(Vector2::zeros(), 0.0),
+            velocity: Vector2::new(0.15, 0.0),
+            command: OperatorCommand {
+                x_d: Vector2::new(0.0375, 0.0),
+                v_d: Vector2::new(0.15, 0.0),
+            },
+            ranges: &[10.7; 16],
+            dt: 0.25,
+        };
+        let mut nan_scan = [10.7; 16];
+        nan_scan[3] = f64::NAN;
+        let mut far_scan = [10.7; 16];
+        far_scan[9] = 50.0;
+        let bad = [
+            (
+                DapInput {
+                    ranges: &[10.7; 3],
+                    ..good
+                },
+                "scan length",
+            ),
+            (DapInput { ranges: &[], ..good }, "empty scan"),
+            (
+                DapInput {
+                    ranges: &nan_scan,
+                    ..good
+                },
+                "NaN reading",
+            ),
+            (
+                DapInput {
+                    ranges: &far_scan,
+                    ..good
+                },
+                "reading past max range",
+            ),
+            (DapInput { dt: 0.0, ..good }, "zero period"),
+            (DapInput { dt: -0.25, ..good }, "negative period"),
+            (DapInput { dt: f64::NAN, ..good }, "NaN period"),
+            (
+                DapInput {
+                    velocity: Vector2::new(f64::INFINITY, 0.0),
+                    ..good
+                },
+                "velocity",
+            ),
+            (
+                DapInput {
+                    command: OperatorCommand {
+                        x_d: Vector2::new(f64::NAN, 0.0),
+                        v_d: Vector2::zeros(),
+                    },
+                    ..good
+                },
+                "command",
+            ),
+        ];
+        for (n, (input, what)) in bad.iter().enumerate() {
+            let out = dap.step(input);
+            assert!(out.fault.is_some(), "{what}");
+            assert_eq!(dap.faults(), n as u64 + 1, "{what}");
+            // The law brakes a moving robot and pushes nowhere.
+            assert_eq!(out.dynamics.drive, Vector2::zeros(), "{what}");
+            let v = out.dynamics.integrate(Vector2::new(0.15, 0.0), 0.05);
+            assert!(v.x < 0.15 * 0.7 && v.x >= 0.0, "{what}: {v}");
+            assert_eq!(out.feedback_force, Vector2::zeros(), "{what}");
+        }
+        let out = dap.step(&good);
+        assert!(out.fault.is_none());
+        assert!(out.acceleration.iter().all(|a| a.is_finite()));
     }
 
     #[test]

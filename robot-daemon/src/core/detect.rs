@@ -103,8 +103,9 @@ pub fn collision_vectors(echoes: &[Option<Echo>], continuity: Continuity, half_b
 }
 
 /// Runs of adjacent transducers with continuous echoes, in ring order; a run
-/// may wrap past transducer 0.
-fn runs(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<Vec<usize>> {
+/// may wrap past transducer 0. A run that closes on itself all the way
+/// round (a robot inside a round room) is marked so.
+fn runs(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<Run> {
     let n = echoes.len();
     let joined = |k: usize| match (&echoes[k], &echoes[(k + 1) % n]) {
         (Some(a), Some(b)) => n > 1 && continuity.joins(a, b),
@@ -112,7 +113,14 @@ fn runs(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<Vec<usize>> {
     };
     // Start after a break so that no run is cut at index 0.
     let Some(start) = (0..n).find(|&k| !joined(k)) else {
-        return if n == 0 { vec![] } else { vec![(0..n).collect()] };
+        return if n == 0 {
+            vec![]
+        } else {
+            vec![Run {
+                sensors: (0..n).collect(),
+                closed: true,
+            }]
+        };
     };
     let mut runs = Vec::new();
     let mut current = Vec::new();
@@ -122,16 +130,28 @@ fn runs(echoes: &[Option<Echo>], continuity: Continuity) -> Vec<Vec<usize>> {
             current.push(k);
         }
         if !joined(k) && !current.is_empty() {
-            runs.push(std::mem::take(&mut current));
+            runs.push(Run {
+                sensors: std::mem::take(&mut current),
+                closed: false,
+            });
         }
     }
     runs
 }
 
+/// Adjacent transducers hearing one continuous surface.
+struct Run {
+    /// In ring order.
+    sensors: Vec<usize>,
+    /// The run goes all the way round: its ends are neighbours too.
+    closed: bool,
+}
+
 /// The obstacles in one run: local minima nearest first, each claiming
 /// itself and its free neighbours in the run.
-fn obstacles_in_run(run: &[usize], echoes: &[Option<Echo>], half_beam: f64) -> Vec<CollisionVector> {
-    let whole_ring = run.len() == echoes.len();
+fn obstacles_in_run(run: &Run, echoes: &[Option<Echo>], half_beam: f64) -> Vec<CollisionVector> {
+    let whole_ring = run.closed;
+    let run = &run.sensors;
     let len = run.len();
     let dist = |i: usize| echoes[run[i]].as_ref().map_or(f64::INFINITY, Echo::distance);
     let neighbour = |i: usize, step: isize| -> Option<usize> {
@@ -492,6 +512,19 @@ mod tests {
         }
         let run_wraps = found.iter().any(|c| c.sensors.contains(&0));
         assert!(run_wraps, "the wall straight ahead spans transducers 15, 0, 1");
+    }
+
+    #[test]
+    fn a_full_ring_with_one_break_does_not_join_across_it() {
+        // Every transducer hears something, ranges rising all the way round
+        // from 0 to 15: the only break is between 15 (far) and 0 (near).
+        let l = layout();
+        let ranges: Vec<f64> = (0..16).map(|k| 0.45 + 0.05 * k as f64).collect();
+        let found = collision_vectors(&l.echoes(&ranges), Continuity::default(), HALF_BEAM);
+        let nearest = &found[0];
+        assert_eq!(nearest.nearest_sensor, 0);
+        assert!(!nearest.sensors.contains(&15), "15 is across the break: {nearest:?}");
+        assert_eq!(nearest.case, Case::II);
     }
 
     #[test]

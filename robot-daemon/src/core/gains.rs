@@ -69,6 +69,9 @@ impl Gains {
     /// Low-pass filters a distance rate: `previous` is last cycle's
     /// filtered rate, `raw` this cycle's Δd/dt.
     pub fn filter_rate(&self, previous: f64, raw: f64, dt: f64) -> f64 {
+        if !(dt.is_finite() && dt > 0.0 && raw.is_finite()) {
+            return previous;
+        }
         if self.rate_filter_s <= 0.0 {
             return raw;
         }
