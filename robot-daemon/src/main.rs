@@ -41,7 +41,7 @@ struct SimulateArgs {
     #[arg(long)]
     seed: Option<u64>,
     /// Scripted operator speed in m/s (overrides the scenario's).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     speed: Option<f64>,
     /// Write one CSV row per servo period here.
     #[arg(long)]
@@ -57,7 +57,7 @@ struct CompareArgs {
     #[arg(long, default_value = "sim-robot/scenarios")]
     scenarios: PathBuf,
     /// Seeds per cell: 1..=N.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
     seeds: u64,
     /// Operator speeds (m/s) for the arrivals table.
     #[arg(long, value_delimiter = ',', default_value = "0.15,0.3,0.6,1.0")]
@@ -157,7 +157,7 @@ fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
         .collect();
     paths.sort();
     let scenarios = paths.iter().map(|p| load(p)).collect::<Result<Vec<_>, _>>()?;
-    let seeds: Vec<u64> = (1..=args.seeds.max(1)).collect();
+    let seeds: Vec<u64> = (1..=args.seeds).collect();
     let config = |method: &str, seed: u64, speed: Option<f64>| SimConfig {
         method: method.to_owned(),
         profile: profile.clone(),
@@ -166,7 +166,7 @@ fn compare_command(args: &CompareArgs) -> Result<(), Failure> {
     };
 
     println!(
-        "Profile `{}`, scenario speeds, seeds 1..={}: medians over seeds; `arrived` counts runs that reached the goal with no collision.\n",
+        "Profile `{}`, scenario speeds, seeds 1..={}. `arrived`: runs that reached the goal with no collision; `collisions`: contact onsets summed over seeds; `stalled`: runs; time to goal: median over runs that reached the goal; other columns: medians over seeds.\n",
         profile.name,
         seeds.len()
     );

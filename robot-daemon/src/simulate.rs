@@ -11,10 +11,10 @@
 use nalgebra::{Isometry2, Point2, Vector2};
 use serde::Serialize;
 use sim_robot::operator::{ScriptedOperator, distance_to_polyline};
-use sim_robot::plant::{DiffDrive, PlantConfig};
+use sim_robot::plant::DiffDrive;
 use sim_robot::plot::{PlotError, TrajectoryPlot};
 use sim_robot::scenario::Scenario;
-use sim_robot::sonar::SonarRing;
+use sim_robot::sonar::{SonarConfig, SonarRing};
 use sim_robot::world::{Motion, World};
 
 use crate::core::avoidance::{self, UnknownMethod};
@@ -53,7 +53,7 @@ pub enum SimError {
         source: InvalidGain,
     },
     /// The operator speed is not a positive finite number.
-    #[error("operator speed {0} m/s must be positive and finite")]
+    #[error("operator speed {0} m/s (--speed) must be a positive, finite number")]
     InvalidSpeed(f64),
 }
 
@@ -90,6 +90,8 @@ pub struct SimReport {
     pub oscillation_index: f64,
     /// Largest |F_b| fed back to the operator (N).
     pub max_feedback_force: f64,
+    /// DAP cycles that refused their input and braked (0 in a healthy run).
+    pub dap_faults: u64,
     /// Servo steps simulated.
     pub sim_steps: u64,
     /// Simulated seconds.
@@ -164,25 +166,14 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
     let world = scenario.world();
     let robot = &scenario.robot;
     let start = scenario.start_pose();
-    let mut plant = DiffDrive::new(
-        PlantConfig {
-            wheel_base_m: robot.wheel_base_m,
-            slip_sd: robot.slip_sd,
-            encoder_noise_sd: robot.encoder_noise_sd,
-        },
-        start,
-        seed,
-    );
+    let mut plant = DiffDrive::new(scenario.plant_config(), start, seed);
     // Different streams for the sonar and the plant from one seed.
     let mut sonar = SonarRing::new(scenario.sonar.clone(), seed.wrapping_add(0x5eed));
-    let layout = SonarLayout {
-        count: scenario.sonar.count,
-        mount_radius_m: scenario.sonar.mount_radius_m,
-        min_range_m: scenario.sonar.min_range_m,
-        max_range_m: scenario.sonar.max_range_m,
-        beam_half_angle_rad: scenario.sonar.beam_half_angle_deg.to_radians(),
-    };
-    let mut dap = Dap::new(avoidance::by_name(&config.method)?, gains, layout);
+    let mut dap = Dap::new(
+        avoidance::by_name(&config.method)?,
+        gains,
+        sonar_layout(&scenario.sonar),
+    );
     let mut servo = Servo::new(profile.limits, profile.control_offset_m, robot.wheel_base_m);
     let mut operator = ScriptedOperator::new(&operator_spec, start.translation.vector.into());
 
@@ -267,8 +258,10 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
     }
 
     let sim_time = step as f64 * t1;
+    let mut report = metrics.report(scenario, config, dap.method(), seed, speed, step, sim_time);
+    report.dap_faults = dap.faults();
     Ok(SimOutcome {
-        report: metrics.report(scenario, config, dap.method(), seed, speed, step, sim_time),
+        report,
         contacts: metrics.contacts.clone(),
         trace,
         vectors,
@@ -323,6 +316,17 @@ pub fn plot_svg(scenario: &Scenario, outcome: &SimOutcome, disc_every_s: f64) ->
         collisions: &outcome.contacts,
     }
     .to_svg()
+}
+
+/// What the control core needs to know of a simulated ring.
+pub fn sonar_layout(config: &SonarConfig) -> SonarLayout {
+    SonarLayout {
+        count: config.count,
+        mount_radius_m: config.mount_radius_m,
+        min_range_m: config.min_range_m,
+        max_range_m: config.max_range_m,
+        beam_half_angle_rad: config.beam_half_angle_deg.to_radians(),
+    }
 }
 
 /// The profile's gains with the scenario's overrides applied.
@@ -480,6 +484,7 @@ impl Metrics {
                 0.0
             },
             max_feedback_force: self.max_feedback,
+            dap_faults: 0,
             sim_steps: steps,
             sim_time_s: sim_time,
             wall_time_ms: 0.0,

@@ -105,3 +105,58 @@ fn a_missing_file_and_an_unknown_method_are_clear_errors() {
         "lists the methods"
     );
 }
+
+#[test]
+fn speed_overrides_the_scripted_operator() {
+    let scenario = scenarios().join("fig12.toml");
+    let out = simulate(&["--scenario", path_str(&scenario), "--speed", "0.45"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let fast: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(fast["speed_mps"], 0.45);
+    let out = simulate(&["--scenario", path_str(&scenario)]);
+    let slow: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(slow["speed_mps"], 0.15, "the scenario's own speed");
+    let t = |r: &serde_json::Value| r["time_to_goal_s"].as_f64().expect("both arrive");
+    assert!(
+        t(&fast) < 0.6 * t(&slow),
+        "3× the speed: {} s against {} s",
+        t(&fast),
+        t(&slow)
+    );
+    let out = simulate(&["--scenario", path_str(&scenario), "--speed", "-1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("speed"));
+}
+
+#[test]
+fn compare_prints_a_row_per_scenario_and_method_and_the_speed_table() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let folder = dir.path().join("scenarios");
+    std::fs::create_dir(&folder).expect("mkdir");
+    std::fs::copy(scenarios().join("fig11.toml"), folder.join("fig11.toml")).expect("copy");
+    std::fs::copy(scenarios().join("fig12.toml"), folder.join("fig12.toml")).expect("copy");
+    let plots = dir.path().join("plots");
+    let out = Command::new(env!("CARGO_BIN_EXE_robot-daemon"))
+        .args(["compare", "--seeds", "1", "--speeds", "0.15,0.6", "--profile", "paper"])
+        .args(["--scenarios", path_str(&folder), "--plots", path_str(&plots)])
+        .output()
+        .expect("the binary runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for method in ["collision-vector", "distance-rate", "conventional", "potential-field"] {
+        assert_eq!(
+            text.matches(&format!("| {method} |")).count(),
+            3,
+            "two scenario rows and a speed row: {text}"
+        );
+    }
+    assert!(text.contains("| method | 0.15 m/s | 0.6 m/s |"), "{text}");
+    assert!(plots.join("fig11-collision-vector.svg").exists());
+    assert!(plots.join("fig12-potential-field.svg").exists());
+
+    let out = Command::new(env!("CARGO_BIN_EXE_robot-daemon"))
+        .args(["compare", "--seeds", "0"])
+        .output()
+        .expect("the binary runs");
+    assert!(!out.status.success(), "zero seeds is refused");
+}

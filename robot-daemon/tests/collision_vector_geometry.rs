@@ -7,18 +7,13 @@
 use nalgebra::{Isometry2, Point2, Vector2};
 use robot_daemon::core::detect::{Case, Continuity, angle_between, collision_vectors};
 use robot_daemon::core::sonar::{ScanFilter, SonarLayout};
+use robot_daemon::simulate::sonar_layout;
 use sim_robot::geometry::Shape;
 use sim_robot::sonar::{SonarConfig, SonarRing};
 use sim_robot::world::{Obstacle, World};
 
 fn layout(c: &SonarConfig) -> SonarLayout {
-    SonarLayout {
-        count: c.count,
-        mount_radius_m: c.mount_radius_m,
-        min_range_m: c.min_range_m,
-        max_range_m: c.max_range_m,
-        beam_half_angle_rad: c.beam_half_angle_deg.to_radians(),
-    }
+    sonar_layout(c)
 }
 
 /// A long wall whose nearest point from the origin is at `distance` along

@@ -1,8 +1,9 @@
 //! Properties of the control core over arbitrary input: whatever the sonar
-//! reports (NaN, infinities, negative or absurd ranges, short scans) and
-//! whatever the planner asks, nothing panics, every force is finite and the
-//! servo stays inside its limits. Protects "bad input never moves the robot
-//! beyond its limits".
+//! reports (NaN, infinities, negative or absurd ranges, short scans), with
+//! any DAP period, and whatever the planner asks, nothing panics, every
+//! force is finite, the servo stays inside its limits, and a cycle that
+//! refused its input never speeds the robot up. Protects "bad input never
+//! panics and never moves the robot".
 
 use nalgebra::{Isometry2, Vector2};
 use proptest::prelude::*;
@@ -38,7 +39,7 @@ proptest! {
         scans in prop::collection::vec(prop::collection::vec(any_range(), 0..20), 1..6),
         x in -10.0..10.0f64, y in -10.0..10.0f64, heading in -7.0..7.0f64,
         v_d in (-2.0..2.0f64, -2.0..2.0f64),
-        dt in 1e-4..1.0f64,
+        dt in prop_oneof![4 => 1e-4..1.0f64, 1 => Just(0.0), 1 => Just(-0.25), 1 => Just(f64::NAN), 1 => Just(f64::INFINITY)],
     ) {
         let mut dap = Dap::new(by_name(METHODS[method]).expect("listed"), profile.gains, SonarLayout::default());
         let mut servo = Servo::new(profile.limits, profile.control_offset_m, 0.35);
@@ -54,7 +55,11 @@ proptest! {
             prop_assert!(finite(out.feedback_force), "F_b {}", out.feedback_force);
             prop_assert!(finite(out.dynamics.drive) && out.dynamics.damping.is_finite());
             prop_assert!(out.dynamics.damping >= 0.0);
+            let before = servo.last().u.abs();
             let c = servo.step(&out.dynamics, heading, profile.servo_period_s);
+            if out.fault.is_some() {
+                prop_assert!(c.u.abs() <= before + 1e-12, "a refused cycle sped the robot up: {:?}", out.fault);
+            }
             prop_assert!(c.u.abs() <= l.max_speed_mps + 1e-9);
             prop_assert!(c.omega.abs() <= l.max_turn_rate_rps + 1e-9);
             prop_assert!(c.v_right.abs() <= l.max_wheel_speed_mps + 1e-9);

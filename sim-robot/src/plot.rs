@@ -301,7 +301,7 @@ impl TrajectoryPlot<'_> {
             chart
                 .draw_series(arrows)
                 .map_err(draw_err)?
-                .label("collision vector")
+                .label("repulsion vector")
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
         }
         Ok(())

@@ -36,7 +36,7 @@ fn svg_contains_expected_elements() {
     let svg = plot.to_svg().expect("renders");
     assert!(svg.starts_with("<svg"), "{}", &svg[..100]);
     assert!(svg.contains("fig11 test"));
-    assert!(svg.contains("robot path") && svg.contains("collision vector") && svg.contains("goal"));
+    assert!(svg.contains("robot path") && svg.contains("repulsion vector") && svg.contains("goal"));
     assert!(svg.matches("<circle").count() >= discs.len());
     assert!(svg.matches("<polygon").count() >= 2);
     assert!(svg.matches("<polyline").count() >= 4);

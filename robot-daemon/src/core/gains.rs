@@ -105,6 +105,13 @@ impl Gains {
     }
 }
 
+impl Default for Gains {
+    /// The seed's simulation gains.
+    fn default() -> Self {
+        Gains::SEED_SIMULATION
+    }
+}
+
 /// A gain that is not finite, negative, or (for the mass) zero.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 #[error("gain `{name}` = {value} must be finite and non-negative (m_s positive)")]
@@ -130,4 +137,32 @@ pub struct Limits {
     /// Largest speed of either wheel (m/s); both are scaled together, so the
     /// path's curvature is kept.
     pub max_wheel_speed_mps: f64,
+}
+
+impl Limits {
+    /// Checks that every limit is a positive finite number: the servo
+    /// clamps to them, and a clamp to a NaN or negative bound is no limit.
+    pub fn validate(&self) -> Result<(), InvalidLimit> {
+        let named = [
+            ("max_speed_mps", self.max_speed_mps),
+            ("max_accel_mps2", self.max_accel_mps2),
+            ("max_turn_rate_rps", self.max_turn_rate_rps),
+            ("max_turn_accel_rps2", self.max_turn_accel_rps2),
+            ("max_wheel_speed_mps", self.max_wheel_speed_mps),
+        ];
+        match named.into_iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            Some((name, value)) => Err(InvalidLimit { name, value }),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A limit that is not a positive finite number.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("limit `{name}` = {value} must be a positive, finite number")]
+pub struct InvalidLimit {
+    /// Which limit.
+    pub name: &'static str,
+    /// Its rejected value.
+    pub value: f64,
 }

@@ -111,6 +111,7 @@ mod tests {
             assert!(p.gpp_period_s >= p.dap_period_s, "T3 >= T2 in {name}");
             assert!(p.dap_period_s > p.servo_period_s, "T2 > T1 in {name}");
             p.gains.validate().expect("shipped gains are valid");
+            p.limits.validate().expect("shipped limits are valid");
         }
         assert!(Profile::by_name("fastest").is_err());
     }

@@ -70,8 +70,8 @@ const REVERSE_COS: f64 = 0.5;
 const REVERSE_MIN_SPEED_MPS: f64 = 0.05;
 
 impl Servo {
-    /// A servo for a base with the given limits, control-point offset `b`
-    /// and wheel base, starting at rest.
+    /// A servo for a base with the given limits (see [`Limits::validate`]),
+    /// control-point offset `b` and wheel base, starting at rest.
     pub fn new(limits: Limits, offset_m: f64, wheel_base_m: f64) -> Self {
         Servo {
             limits,
@@ -256,11 +256,27 @@ mod tests {
         assert!((c.u - 0.1).abs() < 1e-12, "1 m/s² for 0.1 s");
     }
 
+    /// A servo driving at 0.5 m/s with an acceleration limit of 1 m/s².
+    fn moving() -> Servo {
+        let mut l = limits();
+        l.max_accel_mps2 = 1.0;
+        let mut s = Servo::new(l, 0.2, 0.35);
+        for _ in 0..100 {
+            s.step(&pull(Vector2::new(0.5, 0.0)), 0.0, 0.01);
+        }
+        assert!((s.last().u - 0.5).abs() < 1e-9);
+        s
+    }
+
     #[test]
-    fn a_lost_heading_stops_the_base() {
-        let mut s = Servo::new(limits(), 0.2, 0.35);
+    fn a_lost_heading_brakes_the_base_to_a_stop() {
+        let mut s = moving();
         let c = s.step(&pull(Vector2::new(0.5, 0.2)), f64::NAN, 0.01);
-        assert_eq!((c.u, c.omega), (0.0, 0.0));
+        assert!((c.u - 0.49).abs() < 1e-9, "braking at the 1 m/s² limit: {c:?}");
+        for _ in 0..60 {
+            s.step(&pull(Vector2::new(0.5, 0.2)), f64::NAN, 0.01);
+        }
+        assert_eq!((s.last().u, s.last().omega), (0.0, 0.0));
     }
 
     #[test]
@@ -274,15 +290,19 @@ mod tests {
     }
 
     #[test]
-    fn non_finite_dynamics_stop_the_base() {
-        let mut s = Servo::new(limits(), 0.2, 0.35);
+    fn non_finite_dynamics_brake_the_base_to_a_stop() {
+        let mut s = moving();
         let bad = VirtualDynamics {
             drive: Vector2::new(f64::NAN, 0.0),
             damping: 1.0,
             mass: 1.0,
         };
         let c = s.step(&bad, 0.0, 0.01);
-        assert_eq!((c.u, c.omega), (0.0, 0.0));
+        assert!((c.u - 0.49).abs() < 1e-9, "braking at the 1 m/s² limit: {c:?}");
+        for _ in 0..60 {
+            s.step(&bad, 0.0, 0.01);
+        }
+        assert_eq!(s.last().u, 0.0);
     }
 
     #[test]

@@ -193,7 +193,8 @@ impl ScanFilter {
     }
 }
 
-/// Median of three numbers; a NaN input sorts last, so one NaN never wins.
+/// Median of three numbers in `total_cmp` order, where a NaN sorts to an
+/// end, so one NaN never wins (the DAP refuses scans with NaN anyway).
 fn median3(a: f64, b: f64, c: f64) -> f64 {
     let mut v = [a, b, c];
     v.sort_by(|x, y| x.total_cmp(y));

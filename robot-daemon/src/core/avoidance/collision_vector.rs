@@ -80,9 +80,11 @@ mod tests {
 
     #[test]
     fn a_wall_seen_by_three_sensors_gives_one_force_along_its_normal() {
-        // Wall 0.8 m ahead, seen by transducers 15, 0, 1 on their axes.
+        // Wall 0.8 m ahead. Transducer 0 hears it straight ahead; 15 and 1,
+        // whose axes are 22.5° off its normal, hear it at the edge of their
+        // 15° cones, 7.5° off the normal.
         let d = 0.8;
-        let side = d / 22.5f64.to_radians().cos() - 0.2;
+        let side = (d - 0.2 * 22.5f64.to_radians().cos()) / 7.5f64.to_radians().cos();
         let mut r = vec![10.7; 16];
         r[0] = d - 0.2;
         r[1] = side;
@@ -90,7 +92,8 @@ mod tests {
         let out = run(&mut CollisionVectorMethod::default(), &r, 0.0);
         assert_eq!(out.len(), 1, "one obstacle, one force");
         // K_o (ρ_o − 0.8) = 15·0.2 = 3 N straight back.
-        assert!((out[0].push - Vector2::new(-3.0, 0.0)).norm() < 1e-9, "{}", out[0].push);
+        assert!((out[0].push - Vector2::new(-3.0, 0.0)).norm() < 1e-6, "{}", out[0].push);
+        assert_eq!(out[0].sensors.len(), 3, "Case III");
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! (Fig. 11a); summing every sensor is what makes a wall outweigh a person
 //! (Fig. 14a).
 
-use super::{Avoidance, AvoidanceInput, Repulsion, near_echoes, spring};
+use super::{Avoidance, AvoidanceInput, Repulsion, per_return, spring};
 
 /// Eq 14.
 #[derive(Debug, Clone, Copy, Default)]
@@ -20,16 +20,7 @@ impl Avoidance for Conventional {
     }
 
     fn repulsions(&mut self, input: &AvoidanceInput<'_>) -> Vec<Repulsion> {
-        let (echoes, rho) = near_echoes(input);
-        echoes
-            .into_iter()
-            .map(|e| Repulsion {
-                push: spring(input.gains.k_o, rho, -e.point),
-                damping: input.gains.d_o,
-                along: -e.point,
-                sensors: vec![e.sensor],
-            })
-            .collect()
+        per_return(input, input.gains.d_o, |e, rho| spring(input.gains.k_o, rho, -e.point))
     }
 
     fn reset(&mut self) {}

@@ -43,7 +43,7 @@ impl Avoidance for DistanceRate {
             if d >= rho {
                 continue;
             }
-            let unit = -e.point / d;
+            let unit = -e.point / d.max(1e-9);
             out.push(Repulsion {
                 push: spring(input.gains.k_o, rho, -e.point) - input.gains.d_o * rate * unit,
                 damping: 0.0,

@@ -93,13 +93,23 @@ pub fn by_name(name: &str) -> Result<Box<dyn Avoidance>, UnknownMethod> {
     })
 }
 
-/// Echoes inside the influence distance at the robot's speed, with that
-/// distance: the only ones that repel.
-fn near_echoes(input: &AvoidanceInput<'_>) -> (Vec<Echo>, f64) {
+/// One repulsion per echo inside the influence distance at the robot's
+/// speed (the per-return methods), with `push(echo, ρ)` and `damping` each.
+fn per_return(input: &AvoidanceInput<'_>, damping: f64, push: impl Fn(&Echo, f64) -> Vector2<f64>) -> Vec<Repulsion> {
     let rho = input.gains.influence(input.speed);
-    let mut echoes: Vec<Echo> = input.layout.echoes(input.ranges).into_iter().flatten().collect();
-    echoes.retain(|e| e.distance() < rho);
-    (echoes, rho)
+    input
+        .layout
+        .echoes(input.ranges)
+        .into_iter()
+        .flatten()
+        .filter(|e| e.distance() < rho)
+        .map(|e| Repulsion {
+            push: push(&e, rho),
+            damping,
+            along: -e.point,
+            sensors: vec![e.sensor],
+        })
+        .collect()
 }
 
 /// The spring every method shares: K_o (ρ − d) along the unit vector from

@@ -9,7 +9,7 @@
 //! the seed criticises: the sum over every return, which lets a wide wall
 //! outweigh a person.
 
-use super::{Avoidance, AvoidanceInput, Repulsion, near_echoes, spring};
+use super::{Avoidance, AvoidanceInput, Repulsion, per_return, spring};
 
 /// The virtual force field.
 #[derive(Debug, Clone, Copy, Default)]
@@ -21,16 +21,9 @@ impl Avoidance for PotentialField {
     }
 
     fn repulsions(&mut self, input: &AvoidanceInput<'_>) -> Vec<Repulsion> {
-        let (echoes, rho) = near_echoes(input);
-        echoes
-            .into_iter()
-            .map(|e| Repulsion {
-                push: spring(input.gains.k_o, rho, -e.point) * (rho / e.distance().max(1e-3)),
-                damping: 0.0,
-                along: -e.point,
-                sensors: vec![e.sensor],
-            })
-            .collect()
+        per_return(input, 0.0, |e, rho| {
+            spring(input.gains.k_o, rho, -e.point) * (rho / e.distance().max(1e-3))
+        })
     }
 
     fn reset(&mut self) {}
