@@ -255,8 +255,10 @@ fn sort_by_bound(world: &World, pose: &Isometry2<f64>, t: f64, c: &SonarConfig, 
     order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
 }
 
-/// Range of the nearest valid, visible echo for one transducer, or `None`
-/// (no echo, or the nearest echo is inside the blanking distance).
+/// Range of the nearest valid, visible echo beyond the blanking distance for
+/// one transducer, or `None`. An echo inside the blanking distance returns
+/// while the receiver is still deaf, so the transducer reports the first
+/// echo after it, as a Polaroid 6500 does, or nothing.
 fn nearest_echo(world: &World, order: &[(f64, usize)], tr: &Transducer, t: f64, c: &SonarConfig) -> Option<f64> {
     let half = c.beam_half_angle_deg.to_radians();
     let crit = c.critical_angle_deg.to_radians();
@@ -288,8 +290,8 @@ fn nearest_echo(world: &World, order: &[(f64, usize)], tr: &Transducer, t: f64, 
             }
         }
         let (r, p) = candidates.pop()?;
-        if visible(world, order, tr.pos, p, r, t) {
-            return (r >= c.min_range_m).then_some(r);
+        if r >= c.min_range_m && visible(world, order, tr.pos, p, r, t) {
+            return Some(r);
         }
     }
 }

@@ -122,6 +122,16 @@ fn blanking_hides_very_close_targets() {
 }
 
 #[test]
+fn an_echo_after_the_blanking_distance_is_still_heard() {
+    // A thin post 0.1 m from the transducer, slightly off-axis, inside the
+    // blanking distance; a wall 1.8 m away is visible past it inside the
+    // cone. The receiver is deaf for the post and hears the wall.
+    let world = World::new(vec![circle(p(0.32, 0.03), 0.01), wall(p(2.0, -5.0), p(2.0, 5.0))]);
+    let ranges = ring().scan_ideal(&world, &pose(0.0, 0.0, 0.0), 0.0);
+    assert!((ranges[0] - 1.8).abs() < 1e-9, "{}", ranges[0]);
+}
+
+#[test]
 fn polygon_and_moving_obstacle() {
     let square = Shape::Polygon {
         points: vec![p(2.0, -0.5), p(3.0, -0.5), p(3.0, 0.5), p(2.0, 0.5)],
