@@ -15,7 +15,7 @@ use sim_robot::plant::DiffDrive;
 use sim_robot::plot::{PlotError, TrajectoryPlot};
 use sim_robot::scenario::Scenario;
 use sim_robot::sonar::{SonarConfig, SonarRing};
-use sim_robot::world::{Motion, World};
+use sim_robot::world::World;
 
 use crate::core::avoidance::{self, UnknownMethod};
 use crate::core::dap::{Dap, DapInput, OperatorCommand};
@@ -284,11 +284,23 @@ pub fn plot_svg(scenario: &Scenario, outcome: &SimOutcome, disc_every_s: f64) ->
         }
     }
     let world = scenario.world();
+    // Where the moving obstacles were when the robot came closest to anything.
+    let closest = outcome.trace.iter().min_by(|a, b| a.clearance.total_cmp(&b.clearance));
+    let mut ghosts = Vec::new();
+    if let Some(r) = closest.filter(|_| world.obstacles().iter().any(|o| !o.is_static())) {
+        ghosts = world
+            .obstacles()
+            .iter()
+            .filter(|o| !o.is_static())
+            .map(|o| o.shape_at(r.t))
+            .collect();
+        discs.push((Point2::new(r.x, r.y), scenario.robot.radius_m));
+    }
     let end = outcome.report.sim_time_s;
     let moving_paths = world
         .obstacles()
         .iter()
-        .filter(|o| !matches!(o.motion, Motion::Static))
+        .filter(|o| !o.is_static())
         .map(|o| {
             (0..=200)
                 .map(|i| o.shape_at(end * i as f64 / 200.0).reference_point())
@@ -309,6 +321,7 @@ pub fn plot_svg(scenario: &Scenario, outcome: &SimOutcome, disc_every_s: f64) ->
         ),
         shapes: world.shapes_at(0.0),
         moving_paths,
+        ghosts,
         route: &route,
         path: &path,
         discs: &discs,

@@ -18,7 +18,7 @@ const TITLE_H: u32 = 30;
 /// Room kept for the legend (px): its width beside a tall scene, its height
 /// above a wide one.
 const LEGEND_W: u32 = 210;
-const LEGEND_H: u32 = 215;
+const LEGEND_H: u32 = 240;
 const MARGIN: u32 = 10;
 const X_LABEL_H: u32 = 40;
 const Y_LABEL_W: u32 = 55;
@@ -54,6 +54,9 @@ pub struct TrajectoryPlot<'a> {
     pub shapes: Vec<Shape>,
     /// Traces of moving obstacles (dashed).
     pub moving_paths: Vec<Vec<Point2<f64>>>,
+    /// Moving obstacles where they were at a moment worth showing (the
+    /// closest approach), drawn as outlines, with the robot's disc then.
+    pub ghosts: Vec<Shape>,
     /// The operator's reference polyline (dashed); its last point is the goal.
     pub route: &'a [Point2<f64>],
     /// Robot centre trajectory (blue); its first point is the start.
@@ -114,7 +117,7 @@ fn xy(p: &Point2<f64>) -> (f64, f64) {
 impl TrajectoryPlot<'_> {
     fn bounds(&self) -> Bounds {
         let mut b = Bounds::new();
-        for s in &self.shapes {
+        for s in self.shapes.iter().chain(&self.ghosts) {
             match s {
                 Shape::Circle { center, radius } => b.add(*center, *radius),
                 Shape::Segment { a, b: end } => {
@@ -239,6 +242,24 @@ impl TrajectoryPlot<'_> {
             chart
                 .draw_series(std::iter::once(PathElement::new(closed, edge)))
                 .map_err(draw_err)?;
+        }
+        for (i, ghost) in self.ghosts.iter().enumerate() {
+            let outline: Vec<(f64, f64)> = match ghost {
+                Shape::Circle { center, radius } => circle_outline(*center, *radius),
+                Shape::Polygon { points } => points.iter().map(xy).collect(),
+                Shape::Segment { a, b } => vec![xy(a), xy(b)],
+            };
+            let mut closed = outline.clone();
+            closed.extend(outline.first().copied());
+            let style = MOVING.stroke_width(2);
+            let series = chart
+                .draw_series(std::iter::once(PathElement::new(closed, style)))
+                .map_err(draw_err)?;
+            if i == 0 {
+                series
+                    .label("moving obstacle at closest approach")
+                    .legend(move |(x, y)| Circle::new((x + 8, y), 5, style));
+            }
         }
         for (i, trace) in self.moving_paths.iter().enumerate() {
             let style = MOVING.stroke_width(1);

@@ -27,6 +27,10 @@ fn svg_contains_expected_elements() {
             },
         ],
         moving_paths: vec![vec![Point2::new(1.0, 3.0), Point2::new(3.0, 3.0)]],
+        ghosts: vec![Shape::Circle {
+            center: Point2::new(2.0, 3.0),
+            radius: 0.25,
+        }],
         route: &route,
         path: &path,
         discs: &discs,
@@ -37,6 +41,7 @@ fn svg_contains_expected_elements() {
     assert!(svg.starts_with("<svg"), "{}", &svg[..100]);
     assert!(svg.contains("fig11 test"));
     assert!(svg.contains("robot path") && svg.contains("repulsion vector") && svg.contains("goal"));
+    assert!(svg.contains("moving obstacle at closest approach"));
     assert!(svg.matches("<circle").count() >= discs.len());
     assert!(svg.matches("<polygon").count() >= 2);
     assert!(svg.matches("<polyline").count() >= 4);
@@ -61,6 +66,7 @@ fn empty_plot_still_renders() {
         title: String::new(),
         shapes: vec![],
         moving_paths: vec![],
+        ghosts: vec![],
         route: &[],
         path: &[],
         discs: &[],
