@@ -52,6 +52,9 @@ pub enum SimError {
         /// What was wrong.
         source: InvalidGain,
     },
+    /// The scenario's sonar ring is not one a ring can have.
+    #[error("scenario sonar: {0}")]
+    InvalidSonar(#[from] sim_robot::sonar::InvalidSonarConfig),
     /// The operator speed is not a positive finite number.
     #[error("operator speed {0} m/s (--speed) must be a positive, finite number")]
     InvalidSpeed(f64),
@@ -168,7 +171,7 @@ pub fn run(scenario: &Scenario, config: &SimConfig) -> Result<SimOutcome, SimErr
     let start = scenario.start_pose();
     let mut plant = DiffDrive::new(scenario.plant_config(), start, seed);
     // Different streams for the sonar and the plant from one seed.
-    let mut sonar = SonarRing::new(scenario.sonar.clone(), seed.wrapping_add(0x5eed));
+    let mut sonar = SonarRing::new(scenario.sonar.clone(), seed.wrapping_add(0x5eed))?;
     let mut dap = Dap::new(
         avoidance::by_name(&config.method)?,
         gains,

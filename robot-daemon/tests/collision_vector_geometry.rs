@@ -31,7 +31,7 @@ fn wall(distance: f64, normal: f64) -> World {
 #[test]
 fn a_plane_at_any_angle_gives_its_normal() {
     let config = SonarConfig::default();
-    let ring = SonarRing::new(config.clone(), 1);
+    let ring = SonarRing::new(config.clone(), 1).expect("a valid ring");
     let l = layout(&config);
     let pose = Isometry2::identity();
     for distance in [0.6, 1.0, 2.0] {
@@ -66,7 +66,7 @@ fn a_plane_in_noisy_scans_is_within_the_sonars_error() {
     // multipath readings) through the DAP's own scan filter: the normal and
     // distance stay within the sonar's error in nearly every scan.
     let config = SonarConfig::default();
-    let mut ring = SonarRing::new(config.clone(), 11);
+    let mut ring = SonarRing::new(config.clone(), 11).expect("a valid ring");
     let l = layout(&config);
     let mut filter = ScanFilter::default();
     let normal = 20f64.to_radians();
@@ -96,7 +96,7 @@ fn a_plane_in_noisy_scans_is_within_the_sonars_error() {
 #[test]
 fn a_person_is_case_one_or_two_pointing_at_them() {
     let config = SonarConfig::default();
-    let ring = SonarRing::new(config.clone(), 1);
+    let ring = SonarRing::new(config.clone(), 1).expect("a valid ring");
     let l = layout(&config);
     for deg in [0.0f64, 8.0, 11.25, 40.0, -100.0] {
         let b = deg.to_radians();
@@ -124,7 +124,7 @@ fn a_person_is_case_one_or_two_pointing_at_them() {
 #[test]
 fn a_corridor_gives_one_vector_per_wall() {
     let config = SonarConfig::default();
-    let ring = SonarRing::new(config.clone(), 1);
+    let ring = SonarRing::new(config.clone(), 1).expect("a valid ring");
     let l = layout(&config);
     let world = World::new(vec![
         Obstacle::fixed(Shape::Segment {

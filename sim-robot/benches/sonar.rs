@@ -33,7 +33,7 @@ fn bench_scan(c: &mut Criterion) {
     let pose = Isometry2::new(Vector2::new(0.0, 0.0), 0.3);
     for n in [10, 100, 1000] {
         let world = random_world(n, 42);
-        let mut ring = SonarRing::new(SonarConfig::default(), 1);
+        let mut ring = SonarRing::new(SonarConfig::default(), 1).expect("a valid ring");
         group.bench_with_input(BenchmarkId::from_parameter(n), &world, |b, world| {
             b.iter(|| ring.scan(std::hint::black_box(world), &pose, 0.0));
         });

@@ -153,14 +153,15 @@ struct Transducer {
 }
 
 impl SonarRing {
-    /// A ring with `config` (used as given; see [`SonarConfig::validate`]) and
-    /// its noise seeded by `seed`.
-    pub fn new(config: SonarConfig, seed: u64) -> Self {
-        SonarRing {
+    /// A ring with `config`, its noise seeded by `seed`; refused when the
+    /// config is not one a ring can have ([`SonarConfig::validate`]).
+    pub fn new(config: SonarConfig, seed: u64) -> Result<Self, InvalidSonarConfig> {
+        config.validate()?;
+        Ok(SonarRing {
             config,
             rng: ChaCha8Rng::seed_from_u64(seed),
             order: Vec::new(),
-        }
+        })
     }
 
     /// The ring's parameters.

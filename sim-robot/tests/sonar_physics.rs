@@ -23,7 +23,7 @@ fn pose(x: f64, y: f64, deg: f64) -> Isometry2<f64> {
 }
 
 fn ring() -> SonarRing {
-    SonarRing::new(SonarConfig::default(), 7)
+    SonarRing::new(SonarConfig::default(), 7).expect("a valid ring")
 }
 
 const MAX: f64 = 10.7;
@@ -154,7 +154,7 @@ fn polygon_and_moving_obstacle() {
 fn noisy_scans_are_deterministic_per_seed() {
     let world = World::new(vec![wall(p(3.0, -5.0), p(3.0, 5.0)), circle(p(0.0, 2.0), 0.4)]);
     let scans = |seed| {
-        let mut ring = SonarRing::new(SonarConfig::default(), seed);
+        let mut ring = SonarRing::new(SonarConfig::default(), seed).expect("a valid ring");
         (0..20)
             .map(|i| ring.scan(&world, &pose(0.0, 0.0, 0.0), i as f64 * 0.25))
             .collect::<Vec<_>>()
@@ -173,7 +173,7 @@ fn noise_statistics_match_config() {
         spurious_prob: 0.0,
         ..SonarConfig::default()
     };
-    let mut ring = SonarRing::new(config, 11);
+    let mut ring = SonarRing::new(config, 11).expect("a valid ring");
     let world = World::new(vec![wall(p(3.0, -5.0), p(3.0, 5.0))]);
     let n = 4000;
     let xs: Vec<f64> = (0..n)
@@ -200,7 +200,7 @@ fn multipath_readings_occur_at_configured_rate() {
         spurious_prob: 0.0,
         ..SonarConfig::default()
     };
-    let mut ring = SonarRing::new(config, 5);
+    let mut ring = SonarRing::new(config, 5).expect("a valid ring");
     let n = 10_000;
     let long: Vec<f64> = (0..n)
         .map(|_| ring.scan(&world, &pose(0.0, 0.0, 0.0), 0.0)[0])
@@ -215,7 +215,7 @@ fn multipath_readings_occur_at_configured_rate() {
 fn spurious_readings_occur_at_configured_rate() {
     // Nothing to see: every reading is max range unless spurious.
     let world = World::new(vec![]);
-    let mut ring = SonarRing::new(SonarConfig::default(), 9);
+    let mut ring = SonarRing::new(SonarConfig::default(), 9).expect("a valid ring");
     let scans = 20_000;
     let spurious = (0..scans)
         .flat_map(|_| ring.scan(&world, &pose(0.0, 0.0, 0.0), 0.0))
