@@ -123,9 +123,11 @@ fn simulate_command(args: &SimulateArgs) -> Result<(), Failure> {
     let outcome = run_timed(&scenario, &config)?;
     if let Some(path) = &args.trace {
         write_trace(path, &outcome)?;
+        eprintln!("trace written to {}", path.display());
     }
     if let Some(path) = &args.plot {
         write_plot(path, &scenario, &outcome)?;
+        eprintln!("plot written to {}", path.display());
     }
     let json = serde_json::to_string_pretty(&outcome.report).context("encoding the report")?;
     println!("{json}");
