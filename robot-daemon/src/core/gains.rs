@@ -90,18 +90,11 @@ impl Gains {
             ("rho_speed_s", self.rho_speed_s),
             ("rate_filter_s", self.rate_filter_s),
         ];
-        for (name, value) in named {
-            if !value.is_finite() || value < 0.0 {
-                return Err(InvalidGain { name, value });
-            }
+        // Zero switches a term off; the mass divides, so it must be positive.
+        match first_not(&named, |name, v| v > 0.0 || (v == 0.0 && name != "m_s")) {
+            Some((name, value)) => Err(InvalidGain { name, value }),
+            None => Ok(()),
         }
-        if self.m_s <= 0.0 {
-            return Err(InvalidGain {
-                name: "m_s",
-                value: self.m_s,
-            });
-        }
-        Ok(())
     }
 }
 
@@ -150,11 +143,16 @@ impl Limits {
             ("max_turn_accel_rps2", self.max_turn_accel_rps2),
             ("max_wheel_speed_mps", self.max_wheel_speed_mps),
         ];
-        match named.into_iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+        match first_not(&named, |_, v| v > 0.0) {
             Some((name, value)) => Err(InvalidLimit { name, value }),
             None => Ok(()),
         }
     }
+}
+
+/// The first named value that is not finite or fails `ok`.
+fn first_not(named: &[(&'static str, f64)], ok: impl Fn(&str, f64) -> bool) -> Option<(&'static str, f64)> {
+    named.iter().copied().find(|&(name, v)| !(v.is_finite() && ok(name, v)))
 }
 
 /// A limit that is not a positive finite number.
