@@ -35,6 +35,32 @@ pub fn sat(x: f64, x_max: f64) -> f64 {
     x.clamp(-x_max, x_max)
 }
 
+/// Where τ_b goes: the joystick's motors, or for now the terminal. Called
+/// from the GPP thread every T3; must not block.
+pub trait HapticSink: Send {
+    /// Renders this period's torque.
+    fn render(&mut self, torque: &crate::link::Torque);
+    /// Removes any force: on exit, disconnect and stale feedback.
+    fn release(&mut self);
+}
+
+/// No motors: the torque is shown on the status line only.
+#[derive(Debug, Default)]
+pub struct TerminalIndicator {
+    /// The torque being shown.
+    pub shown: crate::link::Torque,
+}
+
+impl HapticSink for TerminalIndicator {
+    fn render(&mut self, torque: &crate::link::Torque) {
+        self.shown = *torque;
+    }
+
+    fn release(&mut self) {
+        self.shown = crate::link::Torque::default();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,63 @@
-//! Wire messages, QUIC endpoints, clock estimation and network impairment for
-//! the teleoperation system.
+//! The wire between the operator station and the robot daemon.
 //!
-//! Empty until the live-teleoperation issue: the control core and simulator
-//! come first, and nothing here may know any robotics math.
+//! - [`operator_to_robot`] and [`robot_to_operator`]: every message, one
+//!   module per direction.
+//! - [`codec`]: the one encode and one decode entry point (postcard), with
+//!   size limits and typed errors.
+//! - [`quic`]: endpoint builders (quinn + rustls, mutual TLS) and stream
+//!   framing; [`certs`]: a project CA and its certificates (rcgen).
+//!
+//! Commands and feedback travel as unreliable QUIC datagrams (newest wins, no
+//! head-of-line blocking); everything else on one reliable bidirectional
+//! stream that the operator opens, whoever dialled.
+
+pub mod certs;
+pub mod codec;
+pub mod operator_to_robot;
+pub mod quic;
+pub mod robot_to_operator;
+
+/// The version of the messages in this crate. Carried in the ALPN and in
+/// [`operator_to_robot::Hello`]; a change to any message's encoding bumps it.
+pub const WIRE_VERSION: u16 = 1;
+
+/// The ALPN protocol id: a peer speaking another version fails the TLS
+/// handshake instead of misreading our bytes.
+pub const ALPN: &[u8] = b"teleop/1";
+
+/// Largest datagram either side accepts (bytes). A feedback with 16 ranges
+/// and 8 collision vectors is about 330 bytes; QUIC carries at least 1162.
+pub const MAX_DATAGRAM_BYTES: usize = 1024;
+
+/// Largest control-stream message either side accepts (bytes).
+pub const MAX_CONTROL_BYTES: usize = 16 * 1024;
+
+/// Most sonar ranges a feedback carries.
+pub const MAX_RANGES: usize = 32;
+
+/// Most collision vectors a feedback carries; more obstacles are dropped
+/// farthest first by the robot.
+pub const MAX_VECTORS: usize = 8;
+
+/// Whether two peers can talk: same [`WIRE_VERSION`].
+pub fn compatible(version: u16) -> bool {
+    version == WIRE_VERSION
+}
+
+/// Which role a session plays. Roles do not depend on who dialled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Role {
+    /// Drives the robot; one at a time holds the lease.
+    Controller,
+    /// Receives feedback only.
+    Observer,
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Role::Controller => "controller",
+            Role::Observer => "observer",
+        })
+    }
+}

@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use robot_daemon::core::avoidance::METHODS;
 use robot_daemon::core::profile::Profile;
+use robot_daemon::serve::{self, config::ServeConfig};
 use robot_daemon::simulate::{self, SimConfig, SimOutcome};
 use sim_robot::scenario::Scenario;
 
@@ -24,6 +25,39 @@ enum Command {
     Simulate(SimulateArgs),
     /// Run every scenario in a folder with every method and print Markdown tables.
     Compare(CompareArgs),
+    /// Run the robot live: the control loop on the configured base, operators over QUIC.
+    Serve(Box<ServeArgs>),
+    /// Manage certificates.
+    #[command(subcommand)]
+    Certs(CertsCommand),
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Configuration file (TOML); flags override its fields. See deploy/robot.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    flags: ServeConfig,
+    /// Log lines as `text` or `json`; levels come from RUST_LOG (default info).
+    #[arg(long, default_value = "text", value_parser = ["text", "json"])]
+    log_format: String,
+}
+
+#[derive(Subcommand)]
+enum CertsCommand {
+    /// Create a CA, the robot's certificate and one per operator, as PEM files.
+    Init {
+        /// Directory to create them in (must not hold a CA already).
+        #[arg(long)]
+        out: PathBuf,
+        /// The robot's name: operators dial it by this name.
+        #[arg(long, default_value = "robot")]
+        robot_name: String,
+        /// An operator to issue a certificate for (repeatable).
+        #[arg(long = "operator", default_value = "operator")]
+        operators: Vec<String>,
+    },
 }
 
 #[derive(clap::Args)]
@@ -75,6 +109,12 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => simulate_command(&args),
         Command::Compare(args) => compare_command(&args),
+        Command::Serve(args) => serve_command(*args),
+        Command::Certs(CertsCommand::Init {
+            out,
+            robot_name,
+            operators,
+        }) => certs_init(&out, &robot_name, &operators),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -98,6 +138,75 @@ enum Failure {
 impl From<anyhow::Error> for Failure {
     fn from(e: anyhow::Error) -> Self {
         Failure::Other(e)
+    }
+}
+
+fn serve_command(args: ServeArgs) -> Result<(), Failure> {
+    init_logging(&args.log_format);
+    let file = match &args.config {
+        Some(path) => ServeConfig::load(path).map_err(|e| Failure::Input(e.into()))?,
+        None => ServeConfig::default(),
+    };
+    let settings = file
+        .overridden_by(args.flags)
+        .settle()
+        .map_err(|e| Failure::Input(e.into()))?;
+    let identity = teleop_protocol::quic::Identity::load(&settings.certs, &settings.robot_name)
+        .map_err(|e| Failure::Input(e.into()))?;
+    let backend = serve::backend(&settings).map_err(|e| Failure::Input(e.into()))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let robot = serve::start(&settings, &identity, backend).map_err(|e| Failure::Input(e.into()))?;
+        match (robot.local_addr, &settings.dial) {
+            (Some(addr), _) => tracing::info!(%addr, "listening for operator stations"),
+            (None, Some((addr, name))) => tracing::info!(%addr, %name, "dialling the operator station"),
+            (None, None) => {}
+        }
+        tokio::signal::ctrl_c().await.context("cannot wait for Ctrl-C")?;
+        tracing::info!("Ctrl-C: stopping the robot");
+        let report = robot
+            .shutdown()
+            .await
+            .ok_or_else(|| anyhow::anyhow!("the control loop thread panicked"))?;
+        let stopped = report.counters;
+        tracing::info!(
+            ticks = report.ticks,
+            overruns = report.overruns,
+            ?stopped,
+            "robot at rest; exiting"
+        );
+        println!("{}", serde_json::to_string_pretty(&report).context("report")?);
+        Ok(())
+    })
+}
+
+fn certs_init(out: &Path, robot_name: &str, operators: &[String]) -> Result<(), Failure> {
+    let written = teleop_protocol::certs::init_dir(out, robot_name, operators).map_err(|e| Failure::Input(e.into()))?;
+    for path in written {
+        println!("{}", path.display());
+    }
+    eprintln!(
+        "Copy ca.pem, {robot_name}.pem and {robot_name}.key to the robot, ca.pem and NAME.pem/NAME.key to each \
+         operator station. Keep ca.key offline."
+    );
+    Ok(())
+}
+
+/// Logs to stderr, levels from RUST_LOG (default `info`), as text or JSON.
+fn init_logging(format: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if format == "json" {
+        builder.json().init();
+    } else {
+        builder.init();
     }
 }
 

@@ -78,9 +78,9 @@ impl Gains {
         previous + (raw - previous) * dt / (self.rate_filter_s + dt)
     }
 
-    /// Checks that every gain is finite and has the sign the model needs.
-    pub fn validate(&self) -> Result<(), InvalidGain> {
-        let named = [
+    /// Every gain with its configuration name, as `SetParams` names them.
+    pub fn named(&self) -> [(&'static str, f64); 8] {
+        [
             ("k_r", self.k_r),
             ("d_r", self.d_r),
             ("k_o", self.k_o),
@@ -89,9 +89,32 @@ impl Gains {
             ("rho_o", self.rho_o),
             ("rho_speed_s", self.rho_speed_s),
             ("rate_filter_s", self.rate_filter_s),
-        ];
+        ]
+    }
+
+    /// These gains with the one called `name` set to `value`, validated.
+    pub fn with_named(&self, name: &str, value: f64) -> Result<Gains, GainChangeError> {
+        let mut g = *self;
+        let slot = match name {
+            "k_r" => &mut g.k_r,
+            "d_r" => &mut g.d_r,
+            "k_o" => &mut g.k_o,
+            "d_o" => &mut g.d_o,
+            "m_s" => &mut g.m_s,
+            "rho_o" => &mut g.rho_o,
+            "rho_speed_s" => &mut g.rho_speed_s,
+            "rate_filter_s" => &mut g.rate_filter_s,
+            other => return Err(GainChangeError::Unknown(other.to_owned())),
+        };
+        *slot = value;
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// Checks that every gain is finite and has the sign the model needs.
+    pub fn validate(&self) -> Result<(), InvalidGain> {
         // Zero switches a term off; the mass divides, so it must be positive.
-        match first_not(&named, |name, v| v > 0.0 || (v == 0.0 && name != "m_s")) {
+        match first_not(&self.named(), |name, v| v > 0.0 || (v == 0.0 && name != "m_s")) {
             Some((name, value)) => Err(InvalidGain { name, value }),
             None => Ok(()),
         }
@@ -113,6 +136,17 @@ pub struct InvalidGain {
     pub name: &'static str,
     /// Its rejected value.
     pub value: f64,
+}
+
+/// A gain change a user asked for cannot be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GainChangeError {
+    /// No gain has that name.
+    #[error("unknown gain `{0}`: choose one of k_r, d_r, k_o, d_o, m_s, rho_o, rho_speed_s, rate_filter_s")]
+    Unknown(String),
+    /// The value is not one the gain can take.
+    #[error(transparent)]
+    Invalid(#[from] InvalidGain),
 }
 
 /// What the base may do, enforced in the servo whatever the planner asks.

@@ -14,4 +14,6 @@ pub mod impedance;
 pub mod profile;
 pub mod reference;
 pub mod servo;
+pub mod session;
 pub mod sonar;
+pub mod supervisor;

@@ -115,6 +115,20 @@ impl Servo {
         self.track(wanted, heading, dt)
     }
 
+    /// One servo period that stops translating (at the acceleration limit)
+    /// and turns on the spot at `omega` (rad/s, within the turn limits):
+    /// what a robot stopped for stale sonar may still do, since turning
+    /// sweeps no new ground.
+    pub fn turn_in_place(&mut self, omega: f64, heading: f64, dt: f64) -> DriveCommand {
+        let dt = usable_period(dt);
+        let heading_ok = if heading.is_finite() { heading } else { 0.0 };
+        let n = Vector2::new(-heading_ok.sin(), heading_ok.cos());
+        let offset = if self.reversing { -self.offset_m } else { self.offset_m };
+        let omega = if omega.is_finite() { omega } else { 0.0 };
+        // P moves sideways at ω·b: no component along the heading.
+        self.track(n * omega * offset, heading, dt)
+    }
+
     /// Drives the control point towards `wanted` (world frame) within limits.
     fn track(&mut self, wanted: Vector2<f64>, heading: f64, dt: f64) -> DriveCommand {
         let l = &self.limits;
@@ -315,5 +329,21 @@ mod tests {
             s.brake(2.0, 0.0, 0.1);
         }
         assert_eq!(s.last().u, 0.0);
+    }
+
+    #[test]
+    fn turn_in_place_stops_translating_and_turns_within_limits() {
+        let mut s = Servo::new(limits(), 0.2, 0.35);
+        s.step(&pull(Vector2::new(0.5, 0.0)), 0.0, 0.01);
+        assert!(s.last().u > 0.4);
+        for _ in 0..20 {
+            s.turn_in_place(5.0, 0.0, 0.01);
+        }
+        let c = s.last();
+        assert_eq!(c.u, 0.0, "no translation: {c:?}");
+        assert_eq!(c.omega, 2.0, "clamped to the turn limit: {c:?}");
+        assert!((c.v_right + c.v_left).abs() < 1e-12);
+        let c = s.turn_in_place(f64::NAN, 0.0, 0.01);
+        assert!(c.omega < 2.0, "a NaN request slows the turn: {c:?}");
     }
 }

@@ -1,0 +1,134 @@
+//! `operator-station demo`: the whole system on one machine. A robot daemon
+//! with the simulator runs in this process on loopback, with an ephemeral
+//! CA made in memory (mutual TLS as in the field, nothing to set up), and
+//! the operator drives it over QUIC like any other robot.
+
+use std::net::SocketAddr;
+
+use nalgebra::Point2;
+use robot_daemon::serve::config::{BackendChoice, ConfigError, ServeConfig};
+use robot_daemon::serve::control::LoopReport;
+use robot_daemon::serve::{self, StartError};
+use serde::Serialize;
+use sim_robot::scenario::Scenario;
+use teleop_protocol::Role;
+use teleop_protocol::certs::{Authority, CertError};
+use teleop_protocol::quic::Identity;
+
+use crate::drive::{Dial, DriveError, DriveOptions, drive};
+use crate::haptics::TerminalIndicator;
+use crate::input::{self, InputError};
+use crate::link::{DriveReport, HapticConfig};
+
+/// What to run.
+pub struct DemoOptions {
+    /// The robot's settings; `listen` is forced to loopback.
+    pub robot: ServeConfig,
+    /// The `--input` value.
+    pub input: String,
+    /// Print the live status line.
+    pub status_line: bool,
+    /// End after this long (s).
+    pub time_limit_s: Option<f64>,
+}
+
+/// What a demo run leaves behind.
+#[derive(Debug, Serialize)]
+pub struct DemoOutcome {
+    /// The scenario driven.
+    pub scenario: String,
+    /// The robot's true position came within the scenario's goal tolerance.
+    pub reached_goal: bool,
+    /// Distance from the true final position to the goal (m).
+    pub distance_to_goal_m: f64,
+    /// The operator's report.
+    pub operator: DriveReport,
+    /// The robot daemon's loop report.
+    pub robot: LoopReport,
+}
+
+/// The demo could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// Robot settings.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Input source.
+    #[error(transparent)]
+    Input(#[from] InputError),
+    /// Certificates.
+    #[error(transparent)]
+    Cert(#[from] CertError),
+    /// An in-memory identity.
+    #[error("demo certificates: {0}")]
+    Identity(String),
+    /// The robot daemon.
+    #[error(transparent)]
+    Start(#[from] StartError),
+    /// The session.
+    #[error(transparent)]
+    Drive(#[from] DriveError),
+    /// The robot's loop thread died.
+    #[error("the robot's control loop panicked")]
+    LoopPanicked,
+}
+
+/// The route follower steers by odometry, which drifts from the truth
+/// by a few centimetres over a room; a true position this much beyond the
+/// goal tolerance still counts as arrived (m).
+const ODOMETRY_SLACK_M: f64 = 0.15;
+
+/// Runs the demo to the end of the input; call inside tokio.
+pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
+    let robot_config = ServeConfig {
+        listen: Some(SocketAddr::from(([127, 0, 0, 1], 0))),
+        dial: None,
+        ..options.robot
+    };
+    let settings = robot_config.settle()?;
+    let BackendChoice::Sim { scenario, .. } = &settings.backend;
+    let scenario: Scenario = (**scenario).clone();
+    let source = input::open(&options.input, Some(&scenario))?;
+
+    let ca = Authority::new("teleop demo CA")?;
+    let identity = |name: &str| Identity::issued(&ca, name).map_err(|e| DemoError::Identity(e.to_string()));
+    let robot = serve::start(&settings, &identity(&settings.robot_name)?, serve::backend(&settings)?)?;
+    let addr = robot
+        .local_addr
+        .ok_or_else(|| DemoError::Identity("robot has no address".into()))?;
+
+    let drove = drive(DriveOptions {
+        dial: Dial::Connect {
+            addr,
+            server_name: settings.robot_name.clone(),
+        },
+        identity: identity("operator")?,
+        client_name: "demo operator".into(),
+        role: Role::Controller,
+        input: source,
+        haptic: Box::new(TerminalIndicator::default()),
+        haptics: HapticConfig::default(),
+        status_line: options.status_line,
+        time_limit_s: options.time_limit_s,
+    })
+    .await;
+    let truth = robot.telemetry.borrow().truth;
+    let loop_report = robot.shutdown().await.ok_or(DemoError::LoopPanicked)?;
+    let report = drove?;
+
+    let goal = scenario
+        .operator
+        .waypoints
+        .last()
+        .copied()
+        .unwrap_or(scenario.robot.start);
+    let position = truth.map_or(scenario.robot.start, |t| Point2::from(t.translation.vector));
+    let distance = (position - goal).norm();
+    Ok(DemoOutcome {
+        scenario: scenario.name.clone(),
+        reached_goal: distance <= scenario.operator.goal_tolerance_m + ODOMETRY_SLACK_M,
+        distance_to_goal_m: distance,
+        operator: report,
+        robot: loop_report,
+    })
+}

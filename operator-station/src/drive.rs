@@ -1,0 +1,468 @@
+//! `operator-station drive`: the session glue. Dials the robot (or accepts
+//! its call), says hello, then runs three things until the input is done or
+//! the link is gone:
+//!
+//! - the GPP thread, every T3 on absolute deadlines: reads the input, sends
+//!   the command datagram, renders the torque and the status line;
+//! - a datagram reader that hands each feedback to the [`Link`];
+//! - the control stream: e-stop, parameters, and a ping every second for
+//!   the clock offset.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use teleop_protocol::codec;
+use teleop_protocol::operator_to_robot::{self as up, Hello, Ping};
+use teleop_protocol::quic::{Identity, TlsError, read_message, write_message};
+use teleop_protocol::robot_to_operator::{self as down, Reject, Status, Welcome};
+use teleop_protocol::{MAX_DATAGRAM_BYTES, Role, WIRE_VERSION};
+use tokio::sync::mpsc;
+use tracing::Instrument;
+
+use crate::haptics::HapticSink;
+use crate::input::{Action, InputSource, Stick};
+use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque, micros};
+
+/// Who dials whom. The roles in the session do not depend on it.
+#[derive(Debug, Clone)]
+pub enum Dial {
+    /// Dial the robot at `addr`; its certificate must name `server_name`.
+    Connect {
+        /// The robot's address.
+        addr: SocketAddr,
+        /// The robot's certificate name.
+        server_name: String,
+    },
+    /// Wait for the robot to dial us on `addr` (robots behind NAT).
+    Listen {
+        /// Where to listen.
+        addr: SocketAddr,
+    },
+}
+
+/// Everything `drive` needs.
+pub struct DriveOptions {
+    /// Who dials whom.
+    pub dial: Dial,
+    /// Our certificate and the CA.
+    pub identity: Identity,
+    /// Our name, for the robot's logs and its refusals.
+    pub client_name: String,
+    /// Controller or observer.
+    pub role: Role,
+    /// Where X_m comes from.
+    pub input: Box<dyn InputSource>,
+    /// Where τ_b goes.
+    pub haptic: Box<dyn HapticSink>,
+    /// K_b, saturation and fade.
+    pub haptics: HapticConfig,
+    /// Print a live status line on stderr.
+    pub status_line: bool,
+    /// End the session after this long (s), whatever the input says.
+    pub time_limit_s: Option<f64>,
+}
+
+/// A session could not be held.
+#[derive(Debug, thiserror::Error)]
+pub enum DriveError {
+    /// Certificates or socket.
+    #[error(transparent)]
+    Tls(#[from] TlsError),
+    /// The robot could not be reached or the handshake failed.
+    #[error("cannot connect to {addr}: {why}")]
+    Connect {
+        /// Whom we dialled or where we listened.
+        addr: String,
+        /// What went wrong.
+        why: String,
+    },
+    /// The robot refused the session.
+    #[error("the robot refused the session: {0}")]
+    Rejected(Reject),
+    /// The robot broke the protocol during the handshake.
+    #[error("handshake with the robot failed: {0}")]
+    Handshake(String),
+}
+
+/// How long the handshake may take.
+pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Disabled commands sent at the end so the robot brakes at once instead of
+/// waiting for its watchdog.
+const FAREWELL_COMMANDS: u32 = 3;
+/// Status line refresh period.
+const STATUS_PERIOD: Duration = Duration::from_millis(100);
+
+/// An open session: the connection, its control stream and the welcome.
+pub struct Session {
+    /// The QUIC connection.
+    pub connection: quinn::Connection,
+    /// Control stream, operator to robot.
+    pub send: quinn::SendStream,
+    /// Control stream, robot to operator.
+    pub recv: quinn::RecvStream,
+    /// What the robot said.
+    pub welcome: Welcome,
+}
+
+/// Dials (or accepts) and opens a session with `role`: the handshake alone,
+/// for `drive` and for tools and tests that want the raw session.
+pub async fn open(
+    endpoint: &quinn::Endpoint,
+    dial: &Dial,
+    role: Role,
+    client_name: &str,
+) -> Result<Session, DriveError> {
+    let connection = tokio::time::timeout(HANDSHAKE_TIMEOUT, connect(endpoint, dial))
+        .await
+        .map_err(|_| DriveError::Connect {
+            addr: describe(dial),
+            why: format!("no answer within {} s", HANDSHAKE_TIMEOUT.as_secs()),
+        })??;
+    let handshake = async {
+        let (mut send, mut recv) = connection.open_bi().await.map_err(|e| e.to_string())?;
+        let hello = up::Control::Hello(Hello {
+            version: WIRE_VERSION,
+            role,
+            client_name: client_name.to_owned(),
+        });
+        write_message(&mut send, &hello).await.map_err(|e| e.to_string())?;
+        let answer = read_message::<down::Control>(&mut recv)
+            .await
+            .map_err(|e| e.to_string())?;
+        Ok::<_, String>((send, recv, answer))
+    };
+    let (send, recv, answer) = match tokio::time::timeout(HANDSHAKE_TIMEOUT, handshake).await {
+        Ok(Ok(x)) => x,
+        Ok(Err(why)) => {
+            // A TLS refusal arrives as the connection closing right after connect.
+            let why = connection.close_reason().map_or(why, |r| r.to_string());
+            return Err(DriveError::Connect {
+                addr: describe(dial),
+                why,
+            });
+        }
+        Err(_) => return Err(DriveError::Handshake("no welcome within the timeout".into())),
+    };
+    match answer {
+        Some(down::Control::Welcome(welcome)) => Ok(Session {
+            connection,
+            send,
+            recv,
+            welcome,
+        }),
+        Some(down::Control::Reject(reject)) => Err(DriveError::Rejected(reject)),
+        other => Err(DriveError::Handshake(format!("expected a welcome, got {other:?}"))),
+    }
+}
+
+async fn connect(endpoint: &quinn::Endpoint, dial: &Dial) -> Result<quinn::Connection, DriveError> {
+    let fail = |why: String| DriveError::Connect {
+        addr: describe(dial),
+        why,
+    };
+    match dial {
+        Dial::Connect { addr, server_name } => endpoint
+            .connect(*addr, server_name)
+            .map_err(|e| fail(e.to_string()))?
+            .await
+            .map_err(|e| fail(e.to_string())),
+        Dial::Listen { .. } => loop {
+            let incoming = endpoint.accept().await.ok_or_else(|| fail("endpoint closed".into()))?;
+            let remote = incoming.remote_address();
+            match incoming.await {
+                Ok(c) => return Ok(c),
+                Err(e) => tracing::warn!(%remote, error = %e, "refused a connection in the handshake"),
+            }
+        },
+    }
+}
+
+fn describe(dial: &Dial) -> String {
+    match dial {
+        Dial::Connect { addr, server_name } => format!("{server_name} at {addr}"),
+        Dial::Listen { addr } => format!("robots dialling {addr}"),
+    }
+}
+
+/// Runs a whole session and returns its report.
+pub async fn drive(options: DriveOptions) -> Result<DriveReport, DriveError> {
+    let bind = match &options.dial {
+        Dial::Listen { addr } => *addr,
+        Dial::Connect { addr, .. } if addr.is_ipv6() => SocketAddr::from(([0u16; 8], 0)),
+        Dial::Connect { .. } => SocketAddr::from(([0, 0, 0, 0], 0)),
+    };
+    let endpoint = options.identity.endpoint(bind)?;
+    let session = open(&endpoint, &options.dial, options.role, &options.client_name).await?;
+    let span = tracing::info_span!("session", id = format_args!("{:012x}", session.welcome.session_id));
+    let report = run(session, options).instrument(span).await;
+    endpoint.close(0u32.into(), b"operator done");
+    let _ = tokio::time::timeout(Duration::from_millis(500), endpoint.wait_idle()).await;
+    Ok(report)
+}
+
+async fn run(session: Session, options: DriveOptions) -> DriveReport {
+    let Session {
+        connection,
+        send,
+        recv,
+        welcome,
+    } = session;
+    let clock = Instant::now();
+    let now_s = move || clock.elapsed().as_secs_f64();
+    tracing::info!(
+        robot = %welcome.robot_name,
+        role = %welcome.role,
+        method = %welcome.method,
+        input = %options.input.describe(),
+        "session open"
+    );
+    let link = Arc::new(Mutex::new(Link::new(welcome, options.haptics, now_s())));
+
+    let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
+    let (control_tx, control_rx) = mpsc::unbounded_channel();
+    let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
+    let listener = tokio::spawn(read_control(recv, link.clone(), clock).in_current_span());
+
+    let gpp = {
+        let (connection, link) = (connection.clone(), link.clone());
+        let span = tracing::Span::current();
+        let DriveOptions {
+            input,
+            haptic,
+            role,
+            status_line,
+            time_limit_s,
+            ..
+        } = options;
+        std::thread::Builder::new().name("gpp".into()).spawn(move || {
+            let _entered = span.enter();
+            gpp_loop(GppLoop {
+                connection,
+                link,
+                input,
+                haptic,
+                control: control_tx,
+                role,
+                status_line,
+                time_limit_s,
+                clock,
+            })
+        })
+    };
+    match gpp {
+        Ok(handle) => {
+            let _ = tokio::task::spawn_blocking(move || handle.join()).await;
+        }
+        Err(e) => tracing::error!(error = %e, "cannot start the GPP thread"),
+    }
+    // Let the last feedback and control messages arrive.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    reader.abort();
+    listener.abort();
+    let _ = writer.await;
+    connection.close(0u32.into(), b"operator done");
+    let report = lock(&link).report(now_s());
+    tracing::info!(
+        commands = report.commands_sent,
+        feedback = report.feedback_received,
+        rtt_p50_ms = report.rtt_ms.p50,
+        "session closed"
+    );
+    report
+}
+
+struct GppLoop {
+    connection: quinn::Connection,
+    link: Arc<Mutex<Link>>,
+    input: Box<dyn InputSource>,
+    haptic: Box<dyn HapticSink>,
+    control: mpsc::UnboundedSender<up::Control>,
+    role: Role,
+    status_line: bool,
+    time_limit_s: Option<f64>,
+    clock: Instant,
+}
+
+fn gpp_loop(mut g: GppLoop) {
+    let period = Duration::from_secs_f64(lock(&g.link).gpp().period_s.max(1e-3));
+    let mut deadline = Instant::now();
+    let mut last_status = Instant::now();
+    let mut stderr = std::io::stderr();
+    loop {
+        deadline += period;
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        } else if now - deadline > period {
+            deadline = now;
+        }
+        let now_s = g.clock.elapsed().as_secs_f64();
+        if let Some(reason) = g.connection.close_reason() {
+            tracing::warn!(%reason, "link to the robot closed");
+            break;
+        }
+        let (pose, k_m) = {
+            let link = lock(&g.link);
+            (link.pose(), link.gpp().k_m)
+        };
+        let sample = g.input.sample(now_s, pose.as_ref(), k_m);
+        let mut quit = sample.finished || g.time_limit_s.is_some_and(|limit| now_s >= limit);
+        for action in &sample.actions {
+            match action {
+                Action::EStop => {
+                    tracing::warn!("e-stop requested");
+                    let _ = g.control.send(up::Control::EStop);
+                }
+                Action::ResetEStop => {
+                    let _ = g.control.send(up::Control::ResetEStop);
+                }
+                Action::Quit => quit = true,
+            }
+        }
+        if quit {
+            break;
+        }
+        let (torque, status) = {
+            let mut link = lock(&g.link);
+            if g.role == Role::Controller {
+                let command = link.command(now_s, &sample.stick);
+                send_command(&g.connection, command);
+            }
+            (link.torque(now_s), link.status(now_s))
+        };
+        g.haptic.render(&torque);
+        if g.status_line && last_status.elapsed() >= STATUS_PERIOD {
+            last_status = Instant::now();
+            let _ = write!(stderr, "\r\x1b[K{}", status_line(&status, &torque, &sample.stick));
+            let _ = stderr.flush();
+        }
+    }
+    g.haptic.release();
+    if g.role == Role::Controller && g.connection.close_reason().is_none() {
+        for _ in 0..FAREWELL_COMMANDS {
+            let now_s = g.clock.elapsed().as_secs_f64();
+            let command = lock(&g.link).command(now_s, &Stick::default());
+            send_command(&g.connection, command);
+            std::thread::sleep(period);
+        }
+    }
+    if g.status_line {
+        let _ = writeln!(stderr);
+    }
+    // Dropping the control sender ends the writer task.
+}
+
+fn send_command(connection: &quinn::Connection, command: up::Command) {
+    match codec::encode(&up::Datagram::Command(command), MAX_DATAGRAM_BYTES) {
+        Ok(bytes) => {
+            if let Err(e) = connection.send_datagram(bytes.into()) {
+                tracing::debug!(error = %e, "command not sent");
+            }
+        }
+        Err(e) => tracing::error!(error = %e, "cannot encode a command"),
+    }
+}
+
+async fn read_feedback(connection: quinn::Connection, link: Arc<Mutex<Link>>, clock: Instant) {
+    while let Ok(bytes) = connection.read_datagram().await {
+        let now_s = clock.elapsed().as_secs_f64();
+        match codec::decode::<down::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
+            Ok(down::Datagram::Feedback(f)) => lock(&link).on_feedback(now_s, f),
+            Err(e) => {
+                tracing::debug!(error = %e, "undecodable datagram from the robot");
+                lock(&link).on_undecodable();
+            }
+        }
+    }
+}
+
+/// Ping period for the clock offset.
+const PING_PERIOD: Duration = Duration::from_secs(1);
+
+async fn write_control(
+    mut send: quinn::SendStream,
+    mut outgoing: mpsc::UnboundedReceiver<up::Control>,
+    clock: Instant,
+) {
+    let mut ping = tokio::time::interval(PING_PERIOD);
+    let mut id = 0u32;
+    loop {
+        let message = tokio::select! {
+            m = outgoing.recv() => match m {
+                Some(m) => m,
+                None => break,
+            },
+            _ = ping.tick() => {
+                id = id.wrapping_add(1);
+                up::Control::Ping(Ping { id, sent_at_us: micros(clock.elapsed().as_secs_f64()) })
+            }
+        };
+        if let Err(e) = write_message(&mut send, &message).await {
+            tracing::warn!(error = %e, "control stream closed");
+            return;
+        }
+    }
+    let _ = send.finish();
+}
+
+async fn read_control(mut recv: quinn::RecvStream, link: Arc<Mutex<Link>>, clock: Instant) {
+    loop {
+        match read_message::<down::Control>(&mut recv).await {
+            Ok(Some(down::Control::Pong(pong))) => lock(&link).on_pong(clock.elapsed().as_secs_f64(), &pong),
+            Ok(Some(down::Control::Refused { reason })) => tracing::warn!(%reason, "the robot refused a request"),
+            Ok(Some(down::Control::ParamsApplied { method, gains })) => {
+                tracing::info!(%method, ?gains, "parameters applied")
+            }
+            Ok(Some(other)) => tracing::warn!(message = ?other, "unexpected control message"),
+            Ok(None) => return,
+            Err(e) => {
+                tracing::debug!(error = %e, "control stream ended");
+                return;
+            }
+        }
+    }
+}
+
+/// The link's mutex; a panic elsewhere while holding it leaves plain data
+/// that is still safe to read.
+fn lock(link: &Mutex<Link>) -> MutexGuard<'_, Link> {
+    link.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The one-line live status: RTT, loss, command age, F_b and τ_b, watchdog.
+pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
+    let ms = |v: Option<f64>| v.map_or("   -".to_string(), |v| format!("{v:4.0}"));
+    let flags = s.status;
+    let state = if flags.has(Status::ESTOP) {
+        "E-STOP (r resets)"
+    } else if flags.has(Status::SHUTTING_DOWN) {
+        "robot shutting down"
+    } else if s.feedback_age_s.is_none_or(|a| a > 0.5) {
+        "NO FEEDBACK"
+    } else if flags.has(Status::WATCHDOG) {
+        "watchdog stop"
+    } else if flags.has(Status::SONAR_STALE) {
+        "sonar stale: turn only"
+    } else if flags.has(Status::DEADMAN_RELEASED) {
+        "deadman released (space)"
+    } else {
+        "driving"
+    };
+    let tau = (t.tau[0].hypot(t.tau[1])).min(1.0);
+    let bar: String = (0..10)
+        .map(|i| if (i as f64) < tau * 10.0 { '#' } else { '.' })
+        .collect();
+    format!(
+        "RTT {} ms | loss up {:4.1}% down {:4.1}% | cmd age {} ms | F_b {:5.1} N | tau [{bar}]{} | stick {:+.2} {:+.2} | {state}",
+        ms(s.rtt_ms),
+        s.loss_up * 100.0,
+        s.loss_down * 100.0,
+        ms(s.command_age_ms),
+        s.force_n,
+        if t.saturated { " SAT" } else { "" },
+        stick.x_m.x,
+        stick.x_m.y,
+    )
+}

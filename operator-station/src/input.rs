@@ -1,0 +1,315 @@
+//! Where the stick position X_m comes from, behind one trait: a timed
+//! script, a route follower, the keyboard; joysticks in a later issue.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry2, Vector2};
+use sim_robot::operator::ScriptedOperator;
+use sim_robot::scenario::Scenario;
+
+/// The stick and its buttons at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Stick {
+    /// X_m, each axis −1…1: x forward, y left.
+    pub x_m: Vector2<f64>,
+    /// The deadman is held: without it the robot brakes.
+    pub deadman: bool,
+}
+
+/// Something the operator asked for besides moving the stick.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Latch the robot's e-stop.
+    EStop,
+    /// Release it.
+    ResetEStop,
+    /// End the session.
+    Quit,
+}
+
+/// One reading of an input source.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Sample {
+    /// The stick.
+    pub stick: Stick,
+    /// Actions since the last reading.
+    pub actions: Vec<Action>,
+    /// The source has nothing more to give (end of script, goal reached).
+    pub finished: bool,
+}
+
+/// An input source, read every GPP period from the GPP thread. Must not block.
+pub trait InputSource: Send {
+    /// What it is, for logs.
+    fn describe(&self) -> String;
+    /// The reading at `now_s` (s since the session opened), given the
+    /// robot's newest odometry pose and the GPP's K_m (m/s per unit stick).
+    fn sample(&mut self, now_s: f64, pose: Option<&Isometry2<f64>>, k_m: f64) -> Sample;
+}
+
+/// An `--input` value that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    /// Not one of the known forms.
+    #[error("unknown input `{0}`: use `keyboard`, `script:FILE.csv` or `route:SCENARIO.toml`")]
+    Unknown(String),
+    /// The script cannot be read.
+    #[error("cannot read script {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A script row is wrong.
+    #[error("{path}:{line}: {why}")]
+    Script {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong and what is expected.
+        why: String,
+    },
+    /// The route's scenario does not load.
+    #[error(transparent)]
+    Scenario(#[from] sim_robot::scenario::ScenarioError),
+    /// The keyboard needs a terminal.
+    #[error("keyboard input needs a terminal: {0} (use --input script:FILE.csv or route:SCENARIO.toml without one)")]
+    NoTerminal(String),
+}
+
+/// One row of a script: from `t_s` on, the stick moves linearly to the next
+/// row's position; the deadman is as the row says until the next row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScriptRow {
+    /// Time since the session opened (s).
+    pub t_s: f64,
+    /// X_m.
+    pub x_m: Vector2<f64>,
+    /// Deadman held.
+    pub deadman: bool,
+}
+
+/// Timed joystick positions from a CSV file with the header
+/// `t_s,x,y,deadman`: `t_s` seconds since the session opened (increasing),
+/// `x` forward and `y` left in −1…1, `deadman` 0 or 1. Between rows the
+/// stick moves linearly; after the last row the script is finished.
+#[derive(Debug, Clone)]
+pub struct ScriptInput {
+    name: String,
+    rows: Vec<ScriptRow>,
+}
+
+impl ScriptInput {
+    /// Reads and checks a script file.
+    pub fn load(path: &Path) -> Result<ScriptInput, InputError> {
+        let text = std::fs::read_to_string(path).map_err(|source| InputError::Read {
+            path: path.into(),
+            source,
+        })?;
+        ScriptInput::parse(&text, path)
+    }
+
+    /// Parses script text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<ScriptInput, InputError> {
+        let err = |line: usize, why: String| InputError::Script {
+            path: path.into(),
+            line,
+            why,
+        };
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.trim()))
+            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+        match lines.next() {
+            Some((_, header)) if header.replace(' ', "") == "t_s,x,y,deadman" => {}
+            Some((n, other)) => return Err(err(n, format!("header is `{other}`, expected `t_s,x,y,deadman`"))),
+            None => {
+                return Err(err(
+                    1,
+                    "empty script: expected the header `t_s,x,y,deadman` and rows".into(),
+                ));
+            }
+        }
+        let mut rows: Vec<ScriptRow> = Vec::new();
+        for (n, line) in lines {
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            let [t, x, y, d] = fields[..] else {
+                return Err(err(n, format!("{} fields, expected 4: t_s,x,y,deadman", fields.len())));
+            };
+            let num = |name: &str, s: &str| {
+                s.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| err(n, format!("{name} = `{s}` is not a finite number")))
+            };
+            let (t_s, x, y) = (num("t_s", t)?, num("x", x)?, num("y", y)?);
+            if x.abs() > 1.0 || y.abs() > 1.0 {
+                return Err(err(n, format!("stick ({x}, {y}) is outside −1…1")));
+            }
+            let deadman = match d {
+                "1" | "true" => true,
+                "0" | "false" => false,
+                other => return Err(err(n, format!("deadman = `{other}`, expected 0 or 1"))),
+            };
+            if let Some(prev) = rows.last()
+                && t_s <= prev.t_s
+            {
+                return Err(err(
+                    n,
+                    format!("t_s = {t_s} is not after the previous row's {}", prev.t_s),
+                ));
+            }
+            rows.push(ScriptRow {
+                t_s,
+                x_m: Vector2::new(x, y),
+                deadman,
+            });
+        }
+        if rows.is_empty() {
+            return Err(err(1, "the script has a header but no rows".into()));
+        }
+        Ok(ScriptInput {
+            name: path.display().to_string(),
+            rows,
+        })
+    }
+
+    /// The stick at `t_s`, and whether the script is over.
+    pub fn at(&self, t_s: f64) -> (Stick, bool) {
+        let last = self.rows[self.rows.len() - 1];
+        if t_s >= last.t_s {
+            return (Stick::default(), true);
+        }
+        let i = self.rows.iter().rposition(|r| r.t_s <= t_s);
+        let Some(i) = i else {
+            return (Stick::default(), false);
+        };
+        let (a, b) = (self.rows[i], self.rows[i + 1]);
+        let k = (t_s - a.t_s) / (b.t_s - a.t_s);
+        (
+            Stick {
+                x_m: a.x_m + (b.x_m - a.x_m) * k,
+                deadman: a.deadman,
+            },
+            false,
+        )
+    }
+}
+
+impl InputSource for ScriptInput {
+    fn describe(&self) -> String {
+        format!("script {}", self.name)
+    }
+
+    fn sample(&mut self, now_s: f64, _pose: Option<&Isometry2<f64>>, _k_m: f64) -> Sample {
+        let (stick, finished) = self.at(now_s);
+        Sample {
+            stick,
+            actions: Vec::new(),
+            finished,
+        }
+    }
+}
+
+/// A scenario's scripted operator driving from the robot's reported
+/// odometry: it steers towards each waypoint in turn, as a person watching
+/// the robot would, holds the deadman, and finishes at the goal.
+pub struct RouteInput {
+    name: String,
+    operator: ScriptedOperator,
+}
+
+impl RouteInput {
+    /// Follows `scenario`'s route from its start pose.
+    pub fn new(scenario: &Scenario) -> RouteInput {
+        RouteInput {
+            name: scenario.name.clone(),
+            operator: ScriptedOperator::new(&scenario.operator, scenario.start_pose().translation.vector.into()),
+        }
+    }
+}
+
+impl InputSource for RouteInput {
+    fn describe(&self) -> String {
+        format!("route of scenario `{}`", self.name)
+    }
+
+    fn sample(&mut self, _now_s: f64, pose: Option<&Isometry2<f64>>, k_m: f64) -> Sample {
+        let Some(pose) = pose else {
+            // No feedback yet: hold still with the deadman held.
+            return Sample {
+                stick: Stick {
+                    x_m: Vector2::zeros(),
+                    deadman: true,
+                },
+                ..Sample::default()
+            };
+        };
+        let v_d = self.operator.step(pose);
+        let x_m = if k_m > 0.0 { v_d / k_m } else { Vector2::zeros() };
+        Sample {
+            stick: Stick {
+                x_m: x_m.map(|c| c.clamp(-1.0, 1.0)),
+                deadman: !self.operator.reached_goal(),
+            },
+            actions: Vec::new(),
+            finished: self.operator.reached_goal(),
+        }
+    }
+}
+
+/// Opens the source an `--input` value names: `keyboard`,
+/// `script:FILE.csv`, `route:SCENARIO.toml`, or `route` for `scenario`'s.
+pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSource>, InputError> {
+    if spec == "keyboard" {
+        return Ok(Box::new(crate::keyboard::KeyboardInput::new()?));
+    }
+    if let Some(path) = spec.strip_prefix("script:") {
+        return Ok(Box::new(ScriptInput::load(Path::new(path))?));
+    }
+    if let Some(path) = spec.strip_prefix("route:") {
+        return Ok(Box::new(RouteInput::new(&Scenario::load(Path::new(path))?)));
+    }
+    match (spec, scenario) {
+        ("route", Some(s)) => Ok(Box::new(RouteInput::new(s))),
+        _ => Err(InputError::Unknown(spec.to_owned())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn script(text: &str) -> Result<ScriptInput, InputError> {
+        ScriptInput::parse(text, Path::new("s.csv"))
+    }
+
+    #[test]
+    fn script_interpolates_and_finishes() {
+        let s = script("# a comment\nt_s,x,y,deadman\n0,0,0,1\n2,1,0,1\n3,1,-0.5,0\n").unwrap();
+        let (stick, done) = s.at(1.0);
+        assert_eq!((stick.x_m, stick.deadman, done), (Vector2::new(0.5, 0.0), true, false));
+        let (stick, _) = s.at(2.5);
+        assert!((stick.x_m - Vector2::new(1.0, -0.25)).norm() < 1e-12);
+        let (stick, done) = s.at(3.0);
+        assert_eq!((stick, done), (Stick::default(), true));
+    }
+
+    #[test]
+    fn script_errors_name_the_line_and_the_problem() {
+        let e = script("t_s,x,y,deadman\n0,0,0,1\n1,2,0,1\n").unwrap_err().to_string();
+        assert!(e.starts_with("s.csv:3:") && e.contains("outside"), "{e}");
+        let e = script("t_s,x,y,deadman\n1,0,0,1\n1,0,0,1\n").unwrap_err().to_string();
+        assert!(e.contains(":3:") && e.contains("not after"), "{e}");
+        let e = script("time,x,y\n").unwrap_err().to_string();
+        assert!(e.contains("expected `t_s,x,y,deadman`"), "{e}");
+        let e = script("t_s,x,y,deadman\n0,NaN,0,1\n").unwrap_err().to_string();
+        assert!(e.contains("not a finite number"), "{e}");
+        let e = script("t_s,x,y,deadman\n0,0,0,yes\n").unwrap_err().to_string();
+        assert!(e.contains("expected 0 or 1"), "{e}");
+        assert!(script("t_s,x,y,deadman\n").is_err());
+    }
+}

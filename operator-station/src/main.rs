@@ -1,0 +1,213 @@
+//! The `operator-station` command line.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use operator_station::demo::{self, DemoOptions};
+use operator_station::drive::{Dial, DriveOptions, drive};
+use operator_station::haptics::TerminalIndicator;
+use operator_station::input;
+use operator_station::link::HapticConfig;
+use robot_daemon::serve::config::ServeConfig;
+use teleop_protocol::Role;
+use teleop_protocol::quic::Identity;
+
+#[derive(Parser)]
+#[command(version, about = "The operator side of force-reflective teleoperation")]
+struct Cli {
+    /// Log lines as `text` or `json`; levels come from RUST_LOG (default warn
+    /// while a status line is shown, info otherwise).
+    #[arg(long, global = true, default_value = "text", value_parser = ["text", "json"])]
+    log_format: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Drive a simulated robot in this process over loopback QUIC: the main job, nothing to set up.
+    Demo(DemoArgs),
+    /// Drive (or observe) a robot daemon over QUIC.
+    Drive(DriveArgs),
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// Stick source: `keyboard`, `route` (the scenario's route, no human),
+    /// `script:FILE.csv` (timed stick positions) or `route:SCENARIO.toml`.
+    #[arg(long, default_value = "keyboard")]
+    input: String,
+    /// Scenario for the simulated robot [default: the built-in cluttered room].
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Avoidance method [default: collision-vector].
+    #[arg(long)]
+    method: Option<String>,
+    /// Loop periods, gains and limits: `default` or `paper`.
+    #[arg(long)]
+    profile: Option<String>,
+    /// End after this many seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Write the demo's outcome (operator and robot reports) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// No live status line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct DriveArgs {
+    /// Dial the robot daemon at this address.
+    #[arg(long, required_unless_present = "listen", conflicts_with = "listen")]
+    connect: Option<SocketAddr>,
+    /// Wait for a robot daemon started with `serve --dial` to call this address.
+    #[arg(long)]
+    listen: Option<SocketAddr>,
+    /// Directory with ca.pem and this operator's NAME.pem / NAME.key.
+    #[arg(long)]
+    certs: PathBuf,
+    /// Our certificate name in the certificate directory.
+    #[arg(long, default_value = "operator")]
+    name: String,
+    /// The robot's certificate name.
+    #[arg(long, default_value = "robot")]
+    robot_name: String,
+    /// Stick source: `keyboard`, `script:FILE.csv` or `route:SCENARIO.toml`.
+    #[arg(long, default_value = "keyboard")]
+    input: String,
+    /// Join as an observer: feedback only, no commands.
+    #[arg(long)]
+    observe: bool,
+    /// End after this many seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Write the session report (commands, feedback, RTT, loss, watchdog time, peak force) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// No live status line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let quiet = match &cli.command {
+        Command::Demo(a) => a.quiet,
+        Command::Drive(a) => a.quiet,
+    };
+    init_logging(&cli.log_format, if quiet { "info" } else { "warn" });
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        match cli.command {
+            Command::Demo(args) => demo_command(args).await,
+            Command::Drive(args) => drive_command(args).await,
+        }
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
+    let outcome = demo::run(DemoOptions {
+        robot: ServeConfig {
+            scenario: args.scenario,
+            method: args.method,
+            profile: args.profile,
+            ..ServeConfig::default()
+        },
+        input: args.input,
+        status_line: !args.quiet,
+        time_limit_s: args.time_limit,
+    })
+    .await?;
+    let json = serde_json::to_string_pretty(&outcome)?;
+    if let Some(path) = &args.report {
+        std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?;
+    }
+    let o = &outcome.operator;
+    println!(
+        "{}: {} ({:.2} m from the goal), {} contacts, {} commands, {} feedback, RTT p50 {:.2} ms p99 {:.2} ms, peak F_b {:.1} N",
+        outcome.scenario,
+        if outcome.reached_goal {
+            "reached the goal"
+        } else {
+            "did not reach the goal"
+        },
+        outcome.distance_to_goal_m,
+        o.contacts,
+        o.commands_sent,
+        o.feedback_received,
+        o.rtt_ms.p50,
+        o.rtt_ms.p99,
+        o.peak_force_n,
+    );
+    Ok(())
+}
+
+async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
+    let identity = Identity::load(&args.certs, &args.name)?;
+    let dial = match (args.connect, args.listen) {
+        (Some(addr), _) => Dial::Connect {
+            addr,
+            server_name: args.robot_name.clone(),
+        },
+        (None, Some(addr)) => Dial::Listen { addr },
+        (None, None) => anyhow::bail!("give --connect ADDR or --listen ADDR"),
+    };
+    let role = if args.observe { Role::Observer } else { Role::Controller };
+    let source = input::open(&args.input, None)?;
+    let report = drive(DriveOptions {
+        dial,
+        identity,
+        client_name: args.name.clone(),
+        role,
+        input: source,
+        haptic: Box::new(TerminalIndicator::default()),
+        haptics: HapticConfig::default(),
+        status_line: !args.quiet,
+        time_limit_s: args.time_limit,
+    })
+    .await?;
+    let json = serde_json::to_string_pretty(&report)?;
+    match &args.report {
+        Some(path) => {
+            std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?
+        }
+        None => println!("{json}"),
+    }
+    Ok(())
+}
+
+/// Logs to stderr, levels from RUST_LOG (else `default`), as text or JSON.
+fn init_logging(format: &str, default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if format == "json" {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}

@@ -1,0 +1,234 @@
+//! Messages the robot daemon sends to the operator station.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Role;
+
+/// The answer to an accepted [`crate::operator_to_robot::Hello`]: what the
+/// operator needs to know about this robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Welcome {
+    /// The robot's [`crate::WIRE_VERSION`].
+    pub version: u16,
+    /// Names this session in both sides' logs.
+    pub session_id: u64,
+    /// The robot's name.
+    pub robot_name: String,
+    /// The role granted.
+    pub role: Role,
+    /// What the base may do.
+    pub limits: LimitsInfo,
+    /// The sonar ring, to draw the ranges in feedback.
+    pub sonar: SonarInfo,
+    /// Loop periods and timeouts.
+    pub periods: Periods,
+    /// The avoidance method in use.
+    pub method: String,
+    /// The gains in use, by name.
+    pub gains: Vec<(String, f64)>,
+}
+
+/// The base's limits, as the servo enforces them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LimitsInfo {
+    /// Largest |u| (m/s).
+    pub max_speed_mps: f64,
+    /// Largest change of u per second (m/s²).
+    pub max_accel_mps2: f64,
+    /// Largest |ω| (rad/s).
+    pub max_turn_rate_rps: f64,
+    /// Braking deceleration of the watchdog and e-stop (m/s²).
+    pub brake_decel_mps2: f64,
+}
+
+/// The sonar ring: `count` transducers evenly spaced, number 0 on the
+/// heading, counter-clockwise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SonarInfo {
+    /// Transducers.
+    pub count: u16,
+    /// Distance from the robot centre (m).
+    pub mount_radius_m: f64,
+    /// Shortest range reported (m).
+    pub min_range_m: f64,
+    /// Range reported when no echo is heard (m).
+    pub max_range_m: f64,
+}
+
+/// The robot's loop periods and timeouts (s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Periods {
+    /// T1, servo.
+    pub servo_s: f64,
+    /// T2, DAP and sonar.
+    pub dap_s: f64,
+    /// T3, the GPP period the robot expects commands at.
+    pub gpp_s: f64,
+    /// Feedback period.
+    pub feedback_s: f64,
+    /// No valid command for this long trips the watchdog.
+    pub command_timeout_s: f64,
+}
+
+/// Why the robot refused a session; the connection closes after it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, thiserror::Error)]
+pub enum Reject {
+    /// The operator speaks another wire version.
+    #[error("robot speaks wire version {robot}, operator {operator}: use matching releases")]
+    VersionMismatch {
+        /// The robot's version.
+        robot: u16,
+        /// The operator's.
+        operator: u16,
+    },
+    /// Another controller holds the lease.
+    #[error("`{holder}` is driving this robot; connect as an observer or wait until it disconnects")]
+    LeaseHeld {
+        /// The holder's client name.
+        holder: String,
+    },
+    /// The first message was not a hello, or came too late.
+    #[error("the session must open with a hello within {timeout_s} s")]
+    NoHello {
+        /// How long the robot waited.
+        timeout_s: f64,
+    },
+    /// The daemon is shutting down.
+    #[error("the robot daemon is shutting down")]
+    ShuttingDown,
+}
+
+/// The robot's state, sent as a datagram to every session at the feedback
+/// rate. Robot frame for forces, world (odometry) frame for the pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Feedback {
+    /// Increases by one per feedback to this session: gaps are loss.
+    pub seq: u64,
+    /// When it left, µs on the robot's monotonic clock.
+    pub robot_time_us: u64,
+    /// The newest command applied, if any.
+    pub echo: Option<CommandEcho>,
+    /// F_b (eq 3), robot frame (N).
+    pub force: [f64; 2],
+    /// Odometry pose: x, y (m), heading (rad).
+    pub pose: [f64; 3],
+    /// Translation speed u (m/s) and turn rate ω (rad/s) commanded to the base.
+    pub twist: [f64; 2],
+    /// Sonar ranges (m), one per transducer.
+    pub ranges: Vec<f32>,
+    /// Collision vectors, from each obstacle to the robot centre, robot frame (m).
+    pub collision_vectors: Vec<[f32; 2]>,
+    /// Status bits, [`Status`].
+    pub status: Status,
+    /// Counters since the daemon started.
+    pub counters: Counters,
+}
+
+/// A command's sequence number and send time returned to its sender, with
+/// how long it waited at the robot, so the operator can tell the network
+/// round trip (RTT − hold) apart from the feedback period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CommandEcho {
+    /// The command's seq.
+    pub seq: u64,
+    /// The command's send time (operator clock, µs).
+    pub sent_at_us: u64,
+    /// From the command's arrival to this feedback's departure (µs).
+    pub hold_us: u64,
+}
+
+/// Status bits of a feedback.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Status(pub u16);
+
+impl Status {
+    /// No valid command within `command_timeout`: braking or stopped.
+    pub const WATCHDOG: u16 = 1 << 0;
+    /// E-stop latched.
+    pub const ESTOP: u16 = 1 << 1;
+    /// Sonar data is too old to plan with: stopped, may turn in place.
+    pub const SONAR_STALE: u16 = 1 << 2;
+    /// The controller's deadman is released.
+    pub const DEADMAN_RELEASED: u16 = 1 << 3;
+    /// A controller holds the lease.
+    pub const CONTROLLED: u16 = 1 << 4;
+    /// The DAP refused its input this cycle.
+    pub const DAP_FAULT: u16 = 1 << 5;
+    /// The daemon is stopping the robot to exit.
+    pub const SHUTTING_DOWN: u16 = 1 << 6;
+    /// Every obstacle repulsion is zero and the base is at rest.
+    pub const STOPPED: u16 = 1 << 7;
+
+    /// Whether `bit` is set.
+    pub fn has(self, bit: u16) -> bool {
+        self.0 & bit != 0
+    }
+
+    /// This status with `bit` set to `on`.
+    pub fn with(self, bit: u16, on: bool) -> Status {
+        if on {
+            Status(self.0 | bit)
+        } else {
+            Status(self.0 & !bit)
+        }
+    }
+}
+
+/// Counters since the daemon started (`commands_applied`: since the current
+/// controller joined), so the operator can compute the uplink loss and see
+/// what the robot refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    /// Commands applied from the current controller.
+    pub commands_applied: u64,
+    /// Commands refused: non-finite, out of range, stale, out of order or
+    /// from an observer.
+    pub commands_rejected: u64,
+    /// Datagrams or control messages that did not decode.
+    pub undecodable: u64,
+    /// Servo periods that started late by more than a period.
+    pub overruns: u64,
+    /// Contact onsets the backend detected (the simulator's ground truth).
+    pub contacts: u32,
+}
+
+/// Every datagram the robot sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Datagram {
+    /// The robot's state.
+    Feedback(Feedback),
+}
+
+/// Every control-stream message the robot sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Control {
+    /// The session is open.
+    Welcome(Welcome),
+    /// The session is refused.
+    Reject(Reject),
+    /// The answer to a ping.
+    Pong(Pong),
+    /// Parameters were applied; the values now in use.
+    ParamsApplied {
+        /// Method in use.
+        method: String,
+        /// Gains in use.
+        gains: Vec<(String, f64)>,
+    },
+    /// A control request was refused, with why.
+    Refused {
+        /// What to tell the operator.
+        reason: String,
+    },
+}
+
+/// The answer to a [`crate::operator_to_robot::Ping`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Pong {
+    /// The ping's id.
+    pub id: u32,
+    /// The ping's send time (operator clock, µs).
+    pub ping_sent_at_us: u64,
+    /// When the robot answered (robot clock, µs).
+    pub robot_time_us: u64,
+}

@@ -1,0 +1,316 @@
+//! `robot-daemon serve` configuration: a TOML file whose every field is also
+//! a command-line flag (flags win), parsed once into a [`ServeSettings`]
+//! that cannot be wrong.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use sim_robot::scenario::{Scenario, ScenarioError};
+
+use crate::core::avoidance;
+use crate::core::profile::Profile;
+
+/// The configuration file, as written. Every field is optional; see
+/// `deploy/robot.toml` for a commented example.
+#[derive(Debug, Clone, Default, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct ServeConfig {
+    /// The robot's name: its certificate is `NAME.pem` in the certificate
+    /// directory, and operators dial it by this name [default: robot].
+    #[arg(long)]
+    pub robot_name: Option<String>,
+    /// UDP address to accept operator stations on [default: 0.0.0.0:4433,
+    /// or none with --dial].
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Dial a listening operator station at this address instead of (or as
+    /// well as) listening: for robots behind NAT or on mobile networks.
+    #[arg(long)]
+    pub dial: Option<SocketAddr>,
+    /// The certificate name of the operator station to dial [default: operator].
+    #[arg(long)]
+    pub dial_name: Option<String>,
+    /// Directory made by `robot-daemon certs init` [default: certs].
+    #[arg(long)]
+    pub certs: Option<PathBuf>,
+    /// The base: `sim` (the simulator) [default: sim].
+    #[arg(long)]
+    pub backend: Option<String>,
+    /// Scenario the simulator runs [default: the built-in cluttered room].
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Simulator noise seed [default: the scenario's].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Loop periods, gains and limits: `default` or `paper` [default: default].
+    #[arg(long)]
+    pub profile: Option<String>,
+    /// Avoidance method [default: collision-vector].
+    #[arg(long)]
+    pub method: Option<String>,
+    /// No valid command for this long stops the robot (ms) [default: three
+    /// GPP periods, 150 ms in the default profile].
+    #[arg(long)]
+    pub command_timeout_ms: Option<u64>,
+    /// A sonar scan older than this stops the robot (ms) [default: five DAP periods].
+    #[arg(long)]
+    pub sonar_timeout_ms: Option<u64>,
+    /// Feedback datagrams per second to every session [default: 50].
+    #[arg(long)]
+    pub feedback_hz: Option<f64>,
+    /// Deceleration of safety stops (m/s²) [default: the profile's max_accel].
+    #[arg(long)]
+    pub brake_decel: Option<f64>,
+    /// Top speed (m/s), overriding the profile's.
+    #[arg(long)]
+    pub max_speed: Option<f64>,
+    /// Top turn rate (rad/s), overriding the profile's.
+    #[arg(long)]
+    pub max_turn_rate: Option<f64>,
+}
+
+/// The built-in scenario of `serve` and the demo.
+pub const BUILTIN_SCENARIO: &str = include_str!("../../../sim-robot/scenarios/cluttered-room.toml");
+
+/// The configuration cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for this struct.
+    #[error("{path}: {source}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// Where and what.
+        source: toml::de::Error,
+    },
+    /// A value is not allowed.
+    #[error("`{field}`: {why}")]
+    Invalid {
+        /// The field (or flag) name.
+        field: &'static str,
+        /// What to do.
+        why: String,
+    },
+    /// The scenario does not load.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+}
+
+/// The base to drive.
+#[derive(Debug, Clone)]
+pub enum BackendChoice {
+    /// The simulator running a scenario.
+    Sim {
+        /// The scenario.
+        scenario: Box<Scenario>,
+        /// Noise seed.
+        seed: u64,
+    },
+}
+
+/// A valid configuration.
+#[derive(Debug, Clone)]
+pub struct ServeSettings {
+    /// The robot's name.
+    pub robot_name: String,
+    /// Where to listen, if at all.
+    pub listen: Option<SocketAddr>,
+    /// Whom to dial, if anyone: address and certificate name.
+    pub dial: Option<(SocketAddr, String)>,
+    /// Certificate directory.
+    pub certs: PathBuf,
+    /// The base.
+    pub backend: BackendChoice,
+    /// Periods, gains, limits (with overrides applied).
+    pub profile: Profile,
+    /// Avoidance method.
+    pub method: String,
+    /// Watchdog timeout (s).
+    pub command_timeout_s: f64,
+    /// Sonar staleness limit (s).
+    pub sonar_timeout_s: f64,
+    /// Feedback period (s).
+    pub feedback_period_s: f64,
+    /// Safety-stop deceleration (m/s²).
+    pub brake_decel_mps2: f64,
+}
+
+impl ServeConfig {
+    /// Reads a file.
+    pub fn load(path: &Path) -> Result<ServeConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.into(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.into(),
+            source,
+        })
+    }
+
+    /// This configuration with every field `flags` sets replaced.
+    pub fn overridden_by(self, flags: ServeConfig) -> ServeConfig {
+        ServeConfig {
+            robot_name: flags.robot_name.or(self.robot_name),
+            listen: flags.listen.or(self.listen),
+            dial: flags.dial.or(self.dial),
+            dial_name: flags.dial_name.or(self.dial_name),
+            certs: flags.certs.or(self.certs),
+            backend: flags.backend.or(self.backend),
+            scenario: flags.scenario.or(self.scenario),
+            seed: flags.seed.or(self.seed),
+            profile: flags.profile.or(self.profile),
+            method: flags.method.or(self.method),
+            command_timeout_ms: flags.command_timeout_ms.or(self.command_timeout_ms),
+            sonar_timeout_ms: flags.sonar_timeout_ms.or(self.sonar_timeout_ms),
+            feedback_hz: flags.feedback_hz.or(self.feedback_hz),
+            brake_decel: flags.brake_decel.or(self.brake_decel),
+            max_speed: flags.max_speed.or(self.max_speed),
+            max_turn_rate: flags.max_turn_rate.or(self.max_turn_rate),
+        }
+    }
+
+    /// Checks everything and fills in the defaults.
+    pub fn settle(self) -> Result<ServeSettings, ConfigError> {
+        let invalid = |field, why: String| ConfigError::Invalid { field, why };
+        let mut profile = Profile::by_name(self.profile.as_deref().unwrap_or("default"))
+            .map_err(|e| invalid("profile", e.to_string()))?;
+        if let Some(v) = self.max_speed {
+            profile.limits.max_speed_mps = v;
+        }
+        if let Some(v) = self.max_turn_rate {
+            profile.limits.max_turn_rate_rps = v;
+        }
+        profile
+            .limits
+            .validate()
+            .map_err(|e| invalid("limits", e.to_string()))?;
+        let method = self.method.unwrap_or_else(|| "collision-vector".into());
+        avoidance::by_name(&method).map_err(|e| invalid("method", e.to_string()))?;
+
+        let command_timeout_s = match self.command_timeout_ms {
+            Some(ms) => ms as f64 / 1000.0,
+            None => 3.0 * profile.gpp_period_s,
+        };
+        if command_timeout_s < 2.0 * profile.gpp_period_s {
+            return Err(invalid(
+                "command_timeout_ms",
+                format!(
+                    "{:.0} ms is under two GPP periods ({:.0} ms): every jittered command would stop the robot",
+                    command_timeout_s * 1e3,
+                    2e3 * profile.gpp_period_s
+                ),
+            ));
+        }
+        let sonar_timeout_s = match self.sonar_timeout_ms {
+            Some(ms) => ms as f64 / 1000.0,
+            None => 5.0 * profile.dap_period_s,
+        };
+        if sonar_timeout_s < 2.0 * profile.dap_period_s {
+            return Err(invalid("sonar_timeout_ms", "must be at least two DAP periods".into()));
+        }
+        let feedback_hz = self.feedback_hz.unwrap_or(50.0);
+        if !(feedback_hz.is_finite() && feedback_hz > 0.0 && feedback_hz <= 1.0 / profile.servo_period_s) {
+            return Err(invalid(
+                "feedback_hz",
+                format!(
+                    "must be positive and at most the servo rate, {} Hz",
+                    1.0 / profile.servo_period_s
+                ),
+            ));
+        }
+        let brake_decel_mps2 = self.brake_decel.unwrap_or(profile.limits.max_accel_mps2);
+        if !(brake_decel_mps2.is_finite() && brake_decel_mps2 > 0.0) {
+            return Err(invalid("brake_decel", "must be a positive deceleration".into()));
+        }
+
+        let backend = match self.backend.as_deref().unwrap_or("sim") {
+            "sim" => {
+                let scenario = match &self.scenario {
+                    Some(path) => Scenario::load(path)?,
+                    None => Scenario::parse(BUILTIN_SCENARIO, "built-in cluttered-room.toml")?,
+                };
+                let seed = self.seed.unwrap_or(scenario.seed);
+                BackendChoice::Sim {
+                    scenario: Box::new(scenario),
+                    seed,
+                }
+            }
+            other => {
+                return Err(invalid(
+                    "backend",
+                    format!("unknown backend `{other}`: this build has `sim`"),
+                ));
+            }
+        };
+        let dial = self
+            .dial
+            .map(|addr| (addr, self.dial_name.unwrap_or_else(|| "operator".into())));
+        let listen = match (self.listen, &dial) {
+            (Some(addr), _) => Some(addr),
+            (None, None) => Some(SocketAddr::from(([0, 0, 0, 0], 4433))),
+            (None, Some(_)) => None,
+        };
+        Ok(ServeSettings {
+            robot_name: self.robot_name.unwrap_or_else(|| "robot".into()),
+            listen,
+            dial,
+            certs: self.certs.unwrap_or_else(|| "certs".into()),
+            backend,
+            profile,
+            method,
+            command_timeout_s,
+            sonar_timeout_s,
+            feedback_period_s: 1.0 / feedback_hz,
+            brake_decel_mps2,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_the_watchdog_is_within_200_ms() {
+        let s = ServeConfig::default().settle().unwrap();
+        assert!(s.command_timeout_s <= 0.2, "{}", s.command_timeout_s);
+        assert_eq!(s.listen, Some(SocketAddr::from(([0, 0, 0, 0], 4433))));
+        assert_eq!(s.method, "collision-vector");
+    }
+
+    #[test]
+    fn flags_override_the_file_and_bad_values_name_their_field() {
+        let file: ServeConfig = toml::from_str("method = \"conventional\"\ncommand_timeout_ms = 180\n").unwrap();
+        let flags = ServeConfig {
+            command_timeout_ms: Some(120),
+            ..Default::default()
+        };
+        let s = file.clone().overridden_by(flags).settle().unwrap();
+        assert_eq!((s.method.as_str(), s.command_timeout_s), ("conventional", 0.12));
+        let too_short = ServeConfig {
+            command_timeout_ms: Some(20),
+            ..Default::default()
+        };
+        let e = too_short.settle().unwrap_err().to_string();
+        assert!(e.contains("command_timeout_ms"), "{e}");
+        assert!(toml::from_str::<ServeConfig>("lisen = \"1.2.3.4:5\"").is_err());
+        let e = ServeConfig {
+            max_speed: Some(f64::NAN),
+            ..Default::default()
+        }
+        .settle()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("max_speed_mps"), "{e}");
+    }
+}

@@ -1,0 +1,346 @@
+//! The control loop thread: every T1, drain the inbox, read the backend,
+//! step the supervisor, drive the base, and every feedback period send the
+//! feedback datagram to every session. It sleeps to absolute deadlines on
+//! its own OS thread (tokio's timer is 1 ms-granular) and never waits on the
+//! network: the inbox is drained with `try_recv`, and `send_datagram` only
+//! queues (quinn drops the oldest datagram when its small buffer is full).
+
+use std::collections::HashMap;
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use teleop_protocol::codec;
+use teleop_protocol::operator_to_robot::{Command, SetParams};
+use teleop_protocol::robot_to_operator::{self as down, Feedback, Reject, Welcome};
+use teleop_protocol::{MAX_DATAGRAM_BYTES, Role};
+use tokio::sync::{oneshot, watch};
+
+use crate::backend::Backend;
+use crate::core::session::SessionId;
+use crate::core::supervisor::{StopReason, Supervisor};
+
+/// The robot's clock: seconds since the daemon started. Every timestamp on
+/// the robot side (arrivals, scans, feedback) is on it.
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    start: Instant,
+}
+
+impl Clock {
+    /// A clock starting now.
+    pub fn start() -> Clock {
+        Clock { start: Instant::now() }
+    }
+
+    /// Seconds since the start.
+    pub fn now_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// The instant `s` seconds after the start.
+    fn at(&self, s: f64) -> Instant {
+        self.start + Duration::from_secs_f64(s.max(0.0))
+    }
+}
+
+/// What the network side tells the loop.
+#[derive(Debug)]
+pub enum Inbound {
+    /// A session said hello; the loop answers on `reply`.
+    Join {
+        /// The session.
+        session: SessionId,
+        /// Role asked for.
+        role: Role,
+        /// Client name.
+        name: String,
+        /// The operator's wire version.
+        version: u16,
+        /// Where to send its feedback.
+        connection: quinn::Connection,
+        /// The answer.
+        reply: oneshot::Sender<Result<Welcome, Reject>>,
+    },
+    /// A session ended.
+    Leave {
+        /// The session.
+        session: SessionId,
+    },
+    /// A decoded command datagram.
+    Command {
+        /// From whom.
+        session: SessionId,
+        /// The command.
+        command: Command,
+        /// When it arrived (robot clock, s).
+        arrived_s: f64,
+    },
+    /// A datagram or message that did not decode.
+    Undecodable,
+    /// A parameter change; the loop answers with the control message to send.
+    SetParams {
+        /// From whom.
+        session: SessionId,
+        /// The change.
+        params: SetParams,
+        /// The answer.
+        reply: oneshot::Sender<down::Control>,
+    },
+    /// E-stop from any session.
+    EStop,
+    /// E-stop reset; the loop answers with `Refused` or nothing.
+    ResetEStop {
+        /// From whom.
+        session: SessionId,
+        /// The refusal, if refused.
+        reply: oneshot::Sender<Option<String>>,
+    },
+    /// Stop the robot and end the loop.
+    Shutdown,
+}
+
+/// The robot's state, published every servo period for in-process users
+/// (tests, the demo) through a `watch` channel that never blocks the loop.
+#[derive(Debug, Clone)]
+pub struct Telemetry {
+    /// Robot clock (s).
+    pub t_s: f64,
+    /// The feedback as it would be sent now.
+    pub feedback: Feedback,
+    /// Why it is braking, if it is.
+    pub stop: Option<StopReason>,
+    /// The true pose, when the backend knows it.
+    pub truth: Option<nalgebra::Isometry2<f64>>,
+}
+
+/// Loop timing and traffic, printed when the daemon stops.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopReport {
+    /// Servo periods run.
+    pub ticks: u64,
+    /// Periods that started more than a period late.
+    pub overruns: u64,
+    /// Lateness of each period's start (µs): p50, p99, max.
+    pub start_lateness_us: Percentiles,
+    /// From a new command's arrival to the servo period that first applied
+    /// it (µs): p50, p99, max.
+    pub command_to_wheels_us: Percentiles,
+    /// Feedback datagrams queued.
+    pub feedback_sent: u64,
+    /// Feedback datagrams quinn refused (connection gone, too large).
+    pub feedback_failed: u64,
+    /// Final counters.
+    pub counters: down::Counters,
+}
+
+/// Three points of a latency distribution.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// Largest.
+    pub max: u64,
+    /// Samples.
+    pub count: u64,
+}
+
+impl Percentiles {
+    /// From a histogram.
+    pub fn of(h: &Histogram<u64>) -> Percentiles {
+        Percentiles {
+            p50: h.value_at_quantile(0.5),
+            p99: h.value_at_quantile(0.99),
+            max: h.max(),
+            count: h.len(),
+        }
+    }
+}
+
+/// Longest the loop brakes for at shutdown before it gives up waiting for
+/// the base to be still (s).
+const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
+
+struct Peer {
+    connection: quinn::Connection,
+    seq: u64,
+}
+
+/// Runs the loop until a [`Inbound::Shutdown`] has brought the robot to rest
+/// (or the inbox's senders are all gone).
+pub fn run(
+    mut supervisor: Supervisor,
+    mut backend: Box<dyn Backend>,
+    inbox: Receiver<Inbound>,
+    clock: Clock,
+    telemetry: watch::Sender<Telemetry>,
+) -> LoopReport {
+    let period = supervisor.config().profile.servo_period_s;
+    let feedback_every = (supervisor.config().feedback_period_s / period).round().max(1.0) as u64;
+    let new_histogram =
+        || Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid");
+    let mut lateness = new_histogram();
+    let mut to_wheels = new_histogram();
+    let mut peers: HashMap<SessionId, Peer> = HashMap::new();
+    let (mut sent, mut failed) = (0u64, 0u64);
+    let mut shutdown_at: Option<f64> = None;
+    let mut tick: u64 = 0;
+    let mut deadline_s = clock.now_s();
+
+    loop {
+        let now = Instant::now();
+        let due = clock.at(deadline_s);
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        let now_s = clock.now_s();
+        let late_s = now_s - deadline_s;
+        let _ = lateness.record((late_s * 1e6).max(1.0) as u64);
+        if late_s > period {
+            supervisor.overrun();
+            // Skip the periods that are lost instead of running them back to back.
+            deadline_s = now_s;
+        }
+        deadline_s += period;
+
+        loop {
+            match inbox.try_recv() {
+                Ok(Inbound::Shutdown) => {
+                    supervisor.shutdown();
+                    shutdown_at.get_or_insert(now_s);
+                }
+                Ok(message) => handle(&mut supervisor, &mut peers, message),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    supervisor.shutdown();
+                    shutdown_at.get_or_insert(now_s);
+                    break;
+                }
+            }
+        }
+
+        let sensors = backend.sense(now_s);
+        let step = supervisor.tick(now_s, &sensors);
+        backend.actuate(&step.drive, now_s);
+        if let Some(arrived) = step.first_applied_at_s {
+            let _ = to_wheels.record(((now_s - arrived) * 1e6).max(1.0) as u64);
+        }
+
+        let feedback = supervisor.feedback(now_s);
+        let finished = shutdown_at.is_some_and(|t| supervisor.is_still() || now_s - t > SHUTDOWN_BRAKE_LIMIT_S);
+        if tick.is_multiple_of(feedback_every) || finished {
+            send_feedback(&mut peers, &feedback, &mut sent, &mut failed);
+        }
+        telemetry.send_replace(Telemetry {
+            t_s: now_s,
+            feedback,
+            stop: step.stop,
+            truth: backend.truth(),
+        });
+        tick += 1;
+        if finished {
+            break;
+        }
+    }
+    LoopReport {
+        ticks: tick,
+        overruns: supervisor.counters().overruns,
+        start_lateness_us: Percentiles::of(&lateness),
+        command_to_wheels_us: Percentiles::of(&to_wheels),
+        feedback_sent: sent,
+        feedback_failed: failed,
+        counters: supervisor.counters(),
+    }
+}
+
+fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, message: Inbound) {
+    match message {
+        Inbound::Join {
+            session,
+            role,
+            name,
+            version,
+            connection,
+            reply,
+        } => {
+            let answer = supervisor.join(session, role, &name, version);
+            if answer.is_ok() {
+                peers.insert(session, Peer { connection, seq: 0 });
+            }
+            if reply.send(answer).is_err() {
+                // The session task is gone before it heard back.
+                supervisor.leave(session);
+                peers.remove(&session);
+            }
+        }
+        Inbound::Leave { session } => {
+            supervisor.leave(session);
+            peers.remove(&session);
+        }
+        Inbound::Command {
+            session,
+            command,
+            arrived_s,
+        } => {
+            if let Err(why) = supervisor.command(session, &command, arrived_s) {
+                tracing::debug!(session, %why, "command refused");
+            }
+        }
+        Inbound::Undecodable => supervisor.undecodable(),
+        Inbound::SetParams { session, params, reply } => {
+            let answer = match supervisor.set_params(session, &params) {
+                Ok((method, gains)) => {
+                    tracing::info!(session, %method, ?gains, "parameters changed");
+                    down::Control::ParamsApplied { method, gains }
+                }
+                Err(reason) => down::Control::Refused { reason },
+            };
+            let _ = reply.send(answer);
+        }
+        Inbound::EStop => {
+            tracing::warn!("e-stop latched");
+            supervisor.estop();
+        }
+        Inbound::ResetEStop { session, reply } => {
+            let answer = supervisor.reset_estop(session).err();
+            if answer.is_none() {
+                tracing::info!(session, "e-stop reset");
+            }
+            let _ = reply.send(answer);
+        }
+        Inbound::Shutdown => supervisor.shutdown(),
+    }
+}
+
+fn send_feedback(peers: &mut HashMap<SessionId, Peer>, feedback: &Feedback, sent: &mut u64, failed: &mut u64) {
+    let mut gone = Vec::new();
+    for (&session, peer) in peers.iter_mut() {
+        peer.seq += 1;
+        let message = down::Datagram::Feedback(Feedback {
+            seq: peer.seq,
+            ..feedback.clone()
+        });
+        let bytes = match codec::encode(&message, MAX_DATAGRAM_BYTES) {
+            Ok(b) => b,
+            Err(e) => {
+                tracing::error!(session, error = %e, "feedback does not fit a datagram");
+                *failed += 1;
+                continue;
+            }
+        };
+        match peer.connection.send_datagram(bytes.into()) {
+            Ok(()) => *sent += 1,
+            Err(quinn::SendDatagramError::ConnectionLost(_)) => gone.push(session),
+            Err(e) => {
+                tracing::warn!(session, error = %e, "feedback datagram refused");
+                *failed += 1;
+            }
+        }
+    }
+    for session in gone {
+        peers.remove(&session);
+    }
+}

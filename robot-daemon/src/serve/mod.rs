@@ -1,0 +1,149 @@
+//! `robot-daemon serve`: the control loop on its own thread, the network on
+//! tokio, and a handle to stop them in order (robot at rest first).
+
+pub mod config;
+pub mod control;
+pub mod net;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::time::Duration;
+
+use teleop_protocol::quic::{Identity, TlsError};
+use tokio::sync::watch;
+
+use crate::backend::{Backend, SimBackend};
+use crate::core::supervisor::{Supervisor, SupervisorConfig, SupervisorError};
+use config::{BackendChoice, ServeSettings};
+use control::{Clock, Inbound, LoopReport, Telemetry};
+use net::{NetCounters, Shared};
+
+/// Messages the loop's inbox holds before the network side drops them.
+const INBOX_CAPACITY: usize = 1024;
+
+/// The daemon could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// TLS or the socket.
+    #[error(transparent)]
+    Tls(#[from] TlsError),
+    /// The supervisor refused the settings.
+    #[error(transparent)]
+    Supervisor(#[from] SupervisorError),
+    /// The simulator's sonar configuration.
+    #[error("scenario sonar: {0}")]
+    Sonar(#[from] sim_robot::sonar::InvalidSonarConfig),
+    /// The loop thread could not be spawned.
+    #[error("cannot start the control loop thread: {0}")]
+    Thread(std::io::Error),
+}
+
+/// A running daemon.
+pub struct RobotHandle {
+    /// Where it listens, if it does.
+    pub local_addr: Option<SocketAddr>,
+    /// The robot's state every servo period.
+    pub telemetry: watch::Receiver<Telemetry>,
+    /// Counts of refused handshakes and inbox overflows.
+    pub net: Arc<NetCounters>,
+    endpoint: quinn::Endpoint,
+    inbox: SyncSender<Inbound>,
+    control: std::thread::JoinHandle<LoopReport>,
+}
+
+/// Builds the backend the settings name.
+pub fn backend(settings: &ServeSettings) -> Result<Box<dyn Backend>, StartError> {
+    match &settings.backend {
+        BackendChoice::Sim { scenario, seed } => Ok(Box::new(SimBackend::new(
+            scenario,
+            *seed,
+            settings.profile.dap_period_s,
+        )?)),
+    }
+}
+
+/// Starts the loop and the network with `identity`; call inside tokio.
+pub fn start(
+    settings: &ServeSettings,
+    identity: &Identity,
+    backend: Box<dyn Backend>,
+) -> Result<RobotHandle, StartError> {
+    let supervisor = Supervisor::new(SupervisorConfig {
+        robot_name: settings.robot_name.clone(),
+        profile: settings.profile.clone(),
+        method: settings.method.clone(),
+        command_timeout_s: settings.command_timeout_s,
+        sonar_timeout_s: settings.sonar_timeout_s,
+        brake_decel_mps2: settings.brake_decel_mps2,
+        feedback_period_s: settings.feedback_period_s,
+        wheel_base_m: backend.wheel_base_m(),
+        layout: backend.layout(),
+    })?;
+    let bind = settings.listen.unwrap_or(SocketAddr::from(([0, 0, 0, 0], 0)));
+    let endpoint = identity.endpoint(bind)?;
+    let local_addr = match settings.listen {
+        Some(_) => endpoint.local_addr().ok(),
+        None => None,
+    };
+
+    let clock = Clock::start();
+    let (inbox, inbox_rx) = sync_channel(INBOX_CAPACITY);
+    let (telemetry_tx, telemetry) = watch::channel(Telemetry {
+        t_s: 0.0,
+        feedback: supervisor.feedback(0.0),
+        stop: None,
+        truth: backend.truth(),
+    });
+    tracing::info!(backend = %backend.describe(), method = %settings.method, profile = settings.profile.name, "robot daemon starting");
+    let control = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || control::run(supervisor, backend, inbox_rx, clock, telemetry_tx))
+        .map_err(StartError::Thread)?;
+
+    let shared = Shared::new(inbox.clone(), clock);
+    let net = shared.counters.clone();
+    if settings.listen.is_some() {
+        tokio::spawn(net::listen(endpoint.clone(), shared.clone()));
+    }
+    if let Some((addr, name)) = &settings.dial {
+        tokio::spawn(net::dial(endpoint.clone(), *addr, name.clone(), shared));
+    }
+    Ok(RobotHandle {
+        local_addr,
+        telemetry,
+        net,
+        endpoint,
+        inbox,
+        control,
+    })
+}
+
+/// How long the endpoint may take to tell peers it closes.
+const CLOSE_GRACE: Duration = Duration::from_millis(500);
+
+impl RobotHandle {
+    /// The endpoint, e.g. to rebind its socket (tests of migration).
+    pub fn endpoint(&self) -> &quinn::Endpoint {
+        &self.endpoint
+    }
+
+    /// Brings the robot to rest, then closes every session: what Ctrl-C
+    /// does. `None` if the loop thread had panicked.
+    pub async fn shutdown(self) -> Option<LoopReport> {
+        // A full inbox is drained every servo period; retry until it takes.
+        while let Err(std::sync::mpsc::TrySendError::Full(_)) = self.inbox.try_send(Inbound::Shutdown) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let control = self.control;
+        let report = tokio::task::spawn_blocking(move || control.join())
+            .await
+            .ok()
+            .and_then(|r| r.ok());
+        // Let the last feedback leave before the close.
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        self.endpoint.close(0u32.into(), b"robot daemon shutting down");
+        let _ = tokio::time::timeout(CLOSE_GRACE, self.endpoint.wait_idle()).await;
+        report
+    }
+}

@@ -1,0 +1,272 @@
+//! The robot's network side (tokio + quinn): accept or dial connections,
+//! run each session's handshake, read its datagrams and control stream, and
+//! pass everything to the control loop through its bounded inbox with
+//! `try_send`. Nothing here decides anything; the supervisor does.
+
+use std::hash::{BuildHasher, RandomState};
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::time::Duration;
+
+use teleop_protocol::codec::{self, DecodeError};
+use teleop_protocol::operator_to_robot::{self as up, Hello};
+use teleop_protocol::quic::{StreamError, read_message, write_message};
+use teleop_protocol::robot_to_operator::{self as down, Pong, Reject};
+use teleop_protocol::{MAX_DATAGRAM_BYTES, Role};
+use tokio::sync::oneshot;
+use tracing::Instrument;
+
+use super::control::{Clock, Inbound};
+use crate::core::session::SessionId;
+use crate::core::supervisor::micros;
+
+/// How long a new connection has to open its control stream and say hello.
+pub const HELLO_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Pause between attempts when dialling an operator station.
+pub const REDIAL_DELAY: Duration = Duration::from_secs(1);
+
+/// What every session task shares.
+#[derive(Clone)]
+pub struct Shared {
+    /// The loop's inbox.
+    pub inbox: SyncSender<Inbound>,
+    /// The robot's clock.
+    pub clock: Clock,
+    /// Connections refused in the TLS handshake, and inbox overflows.
+    pub counters: Arc<NetCounters>,
+    ids: Arc<(RandomState, AtomicU64)>,
+}
+
+/// Counts of things that never reach the supervisor.
+#[derive(Debug, Default)]
+pub struct NetCounters {
+    /// Handshakes that failed (no certificate, wrong CA, wrong ALPN, ...).
+    pub handshakes_failed: AtomicU64,
+    /// Messages dropped because the loop's inbox was full.
+    pub inbox_full: AtomicU64,
+}
+
+impl Shared {
+    /// Shared state around the loop's inbox.
+    pub fn new(inbox: SyncSender<Inbound>, clock: Clock) -> Shared {
+        Shared {
+            inbox,
+            clock,
+            counters: Arc::default(),
+            ids: Arc::new((RandomState::new(), AtomicU64::new(0))),
+        }
+    }
+
+    fn next_session(&self) -> SessionId {
+        let n = self.ids.1.fetch_add(1, Ordering::Relaxed);
+        // Unpredictable ids, so logs of two daemons never mix them up.
+        self.ids.0.hash_one(n) >> 16
+    }
+
+    fn send(&self, message: Inbound) {
+        match self.inbox.try_send(message) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => {
+                self.counters.inbox_full.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(TrySendError::Disconnected(_)) => {}
+        }
+    }
+}
+
+/// Accepts connections until the endpoint closes.
+pub async fn listen(endpoint: quinn::Endpoint, shared: Shared) {
+    while let Some(incoming) = endpoint.accept().await {
+        let shared = shared.clone();
+        tokio::spawn(async move {
+            let remote = incoming.remote_address();
+            match incoming.await {
+                Ok(connection) => run_session(connection, shared).await,
+                Err(e) => {
+                    shared.counters.handshakes_failed.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(%remote, error = %e, "connection refused in the handshake");
+                }
+            }
+        });
+    }
+}
+
+/// Dials a listening operator station at `addr` (certificate name
+/// `server_name`), runs the session, and dials again when it ends, until
+/// the endpoint closes.
+pub async fn dial(endpoint: quinn::Endpoint, addr: SocketAddr, server_name: String, shared: Shared) {
+    loop {
+        let attempt = match endpoint.connect(addr, &server_name) {
+            Ok(connecting) => connecting.await.map_err(|e| e.to_string()),
+            Err(quinn::ConnectError::EndpointStopping) => return,
+            Err(e) => Err(e.to_string()),
+        };
+        match attempt {
+            Ok(connection) => run_session(connection, shared.clone()).await,
+            Err(e) => {
+                shared.counters.handshakes_failed.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(%addr, error = %e, "cannot reach the operator station; retrying");
+            }
+        }
+        tokio::time::sleep(REDIAL_DELAY).await;
+    }
+}
+
+async fn run_session(connection: quinn::Connection, shared: Shared) {
+    let session = shared.next_session();
+    let span = tracing::info_span!("session", id = format_args!("{session:012x}"));
+    session_inner(connection, shared, session).instrument(span).await
+}
+
+async fn session_inner(connection: quinn::Connection, shared: Shared, session: SessionId) {
+    let remote = connection.remote_address();
+    let opened = tokio::time::timeout(HELLO_TIMEOUT, async {
+        let (send, mut recv) = connection.accept_bi().await.map_err(|e| e.to_string())?;
+        let hello = read_message::<up::Control>(&mut recv)
+            .await
+            .map_err(|e| e.to_string())?;
+        Ok::<_, String>((send, recv, hello))
+    })
+    .await;
+    let (mut send, recv, hello) = match opened {
+        Ok(Ok((send, recv, Some(up::Control::Hello(hello))))) => (send, recv, hello),
+        other => {
+            tracing::warn!(%remote, outcome = ?other.map(|r| r.map(|(_, _, m)| m)), "no hello; closing");
+            let reject = Reject::NoHello {
+                timeout_s: HELLO_TIMEOUT.as_secs_f64(),
+            };
+            refuse(&connection, None, reject).await;
+            return;
+        }
+    };
+    let Hello {
+        version,
+        role,
+        client_name,
+    } = hello;
+    let (reply, answer) = oneshot::channel();
+    shared.send(Inbound::Join {
+        session,
+        role,
+        name: client_name.clone(),
+        version,
+        connection: connection.clone(),
+        reply,
+    });
+    let welcome = match answer.await {
+        Ok(Ok(welcome)) => welcome,
+        Ok(Err(reject)) => {
+            tracing::info!(%remote, client = %client_name, %role, %reject, "session refused");
+            refuse(&connection, Some(send), reject).await;
+            return;
+        }
+        Err(_) => {
+            refuse(&connection, Some(send), Reject::ShuttingDown).await;
+            return;
+        }
+    };
+    if write_message(&mut send, &down::Control::Welcome(welcome))
+        .await
+        .is_err()
+    {
+        shared.send(Inbound::Leave { session });
+        return;
+    }
+    tracing::info!(%remote, client = %client_name, %role, "session open");
+
+    let datagrams = tokio::spawn(read_datagrams(connection.clone(), shared.clone(), session, role));
+    let why = control(send, recv, &shared, session).await;
+    datagrams.abort();
+    shared.send(Inbound::Leave { session });
+    connection.close(0u32.into(), b"session over");
+    tracing::info!(%remote, client = %client_name, reason = %why, "session closed");
+}
+
+/// Sends `reject` on the control stream (when there is one) and closes.
+async fn refuse(connection: &quinn::Connection, send: Option<quinn::SendStream>, reject: Reject) {
+    if let Some(mut send) = send {
+        let _ = write_message(&mut send, &down::Control::Reject(reject.clone())).await;
+        let _ = send.finish();
+        // Give the reject time to arrive before the close overtakes it.
+        let _ = tokio::time::timeout(Duration::from_millis(500), send.stopped()).await;
+    }
+    connection.close(1u32.into(), reject.to_string().as_bytes());
+}
+
+async fn read_datagrams(connection: quinn::Connection, shared: Shared, session: SessionId, role: Role) {
+    while let Ok(bytes) = connection.read_datagram().await {
+        let arrived_s = shared.clock.now_s();
+        match codec::decode::<up::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
+            Ok(up::Datagram::Command(command)) => shared.send(Inbound::Command {
+                session,
+                command,
+                arrived_s,
+            }),
+            Err(e) => {
+                tracing::debug!(%role, error = %e, len = bytes.len(), "undecodable datagram");
+                shared.send(Inbound::Undecodable);
+            }
+        }
+    }
+}
+
+/// Serves the control stream until it or the connection ends; returns why.
+async fn control(
+    mut send: quinn::SendStream,
+    mut recv: quinn::RecvStream,
+    shared: &Shared,
+    session: SessionId,
+) -> String {
+    loop {
+        let message = match read_message::<up::Control>(&mut recv).await {
+            Ok(Some(m)) => m,
+            Ok(None) => return "operator finished the control stream".into(),
+            Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
+                shared.send(Inbound::Undecodable);
+                // The stream cannot be resynchronised past a bad length.
+                return format!("control message of {len} bytes over the {max}-byte limit");
+            }
+            Err(StreamError::Decode(e)) => {
+                tracing::warn!(error = %e, "undecodable control message");
+                shared.send(Inbound::Undecodable);
+                continue;
+            }
+            Err(e) => return e.to_string(),
+        };
+        let answer = match message {
+            up::Control::Ping(ping) => Some(down::Control::Pong(Pong {
+                id: ping.id,
+                ping_sent_at_us: ping.sent_at_us,
+                robot_time_us: micros(shared.clock.now_s()),
+            })),
+            up::Control::EStop => {
+                shared.send(Inbound::EStop);
+                None
+            }
+            up::Control::ResetEStop => {
+                let (reply, answer) = oneshot::channel();
+                shared.send(Inbound::ResetEStop { session, reply });
+                match answer.await {
+                    Ok(Some(reason)) => Some(down::Control::Refused { reason }),
+                    _ => None,
+                }
+            }
+            up::Control::SetParams(params) => {
+                let (reply, answer) = oneshot::channel();
+                shared.send(Inbound::SetParams { session, params, reply });
+                answer.await.ok()
+            }
+            up::Control::Hello(_) => Some(down::Control::Refused {
+                reason: "the session is already open".into(),
+            }),
+        };
+        if let Some(answer) = answer
+            && let Err(e) = write_message(&mut send, &answer).await
+        {
+            return e.to_string();
+        }
+    }
+}
