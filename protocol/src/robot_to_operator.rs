@@ -37,7 +37,8 @@ pub struct LimitsInfo {
     pub max_accel_mps2: f64,
     /// Largest |ω| (rad/s).
     pub max_turn_rate_rps: f64,
-    /// Braking deceleration of the watchdog and e-stop (m/s²).
+    /// Deceleration of every safety stop: watchdog, deadman, e-stop, stale
+    /// sonar, shutdown (m/s²).
     pub brake_decel_mps2: f64,
 }
 

@@ -153,35 +153,19 @@ fn serve_command(args: ServeArgs) -> Result<(), Failure> {
         .map_err(|e| Failure::Input(e.into()))?;
     let identity = teleop_protocol::quic::Identity::load(&settings.certs, &settings.robot_name)
         .map_err(|e| Failure::Input(e.into()))?;
-    let backend = serve::backend(&settings).map_err(|e| Failure::Input(e.into()))?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    runtime.block_on(async {
-        let robot = serve::start(&settings, &identity, backend).map_err(|e| Failure::Input(e.into()))?;
-        match (robot.local_addr, &settings.dial) {
-            (Some(addr), _) => tracing::info!(%addr, "listening for operator stations"),
-            (None, Some((addr, name))) => tracing::info!(%addr, %name, "dialling the operator station"),
-            (None, None) => {}
-        }
-        tokio::signal::ctrl_c().await.context("cannot wait for Ctrl-C")?;
-        tracing::info!("Ctrl-C: stopping the robot");
-        let report = robot
-            .shutdown()
-            .await
-            .ok_or_else(|| anyhow::anyhow!("the control loop thread panicked"))?;
-        let stopped = report.counters;
-        tracing::info!(
-            ticks = report.ticks,
-            overruns = report.overruns,
-            ?stopped,
-            "robot at rest; exiting"
-        );
-        println!("{}", serde_json::to_string_pretty(&report).context("report")?);
-        Ok(())
-    })
+    let report = runtime
+        .block_on(serve::run_until_signal(&settings, &identity))
+        .map_err(|e| match e {
+            serve::ServeError::Start(e) => Failure::Input(e.into()),
+            other => Failure::Other(other.into()),
+        })?;
+    println!("{}", serde_json::to_string_pretty(&report).context("report")?);
+    Ok(())
 }
 
 fn certs_init(out: &Path, robot_name: &str, operators: &[String]) -> Result<(), Failure> {

@@ -346,7 +346,8 @@ pub fn sonar_layout(config: &SonarConfig) -> SonarLayout {
 }
 
 /// The profile's gains with the scenario's overrides applied.
-fn scenario_gains(scenario: &Scenario, base: Gains) -> Result<Gains, SimError> {
+/// `base` with the scenario's `[gains]` overrides applied, validated.
+pub fn scenario_gains(scenario: &Scenario, base: Gains) -> Result<Gains, SimError> {
     let o = &scenario.gains;
     let gains = Gains {
         k_r: o.k_r.unwrap_or(base.k_r),

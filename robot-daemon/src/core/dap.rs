@@ -52,6 +52,8 @@ pub struct DapOutput {
     pub dynamics: VirtualDynamics,
     /// Why this cycle refused its input and brakes instead, if it did.
     pub fault: Option<DapFault>,
+    /// The filtered scan the method saw (empty on a fault).
+    pub ranges: Vec<f64>,
 }
 
 /// Input a DAP cycle cannot plan with. The cycle then brakes (the robot
@@ -170,6 +172,7 @@ impl Dap {
                 acceleration: brake.acceleration_at(v),
                 dynamics: brake,
                 fault: Some(fault),
+                ranges: Vec::new(),
             };
         }
 
@@ -199,6 +202,7 @@ impl Dap {
             feedback_force,
             dynamics,
             fault: None,
+            ranges,
         }
     }
 

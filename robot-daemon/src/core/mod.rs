@@ -10,6 +10,7 @@ pub mod avoidance;
 pub mod dap;
 pub mod detect;
 pub mod gains;
+pub mod guard;
 pub mod impedance;
 pub mod profile;
 pub mod reference;

@@ -21,6 +21,7 @@
 use nalgebra::Vector2;
 
 use super::gains::Limits;
+use super::guard::SpeedEnvelope;
 use super::impedance::VirtualDynamics;
 
 /// What the servo sends to the base for one period.
@@ -57,6 +58,7 @@ pub struct Servo {
     velocity: Vector2<f64>,
     last: DriveCommand,
     reversing: bool,
+    envelope: SpeedEnvelope,
 }
 
 /// |cos| of the angle between the request and the heading beyond which the
@@ -80,12 +82,20 @@ impl Servo {
             velocity: Vector2::zeros(),
             last: DriveCommand::default(),
             reversing: false,
+            envelope: SpeedEnvelope::UNLIMITED,
         }
     }
 
     /// ẋ_s, the control point's velocity as the impedance sees it (world frame).
     pub fn velocity(&self) -> Vector2<f64> {
         self.velocity
+    }
+
+    /// Bounds the translation speed from now on (see [`super::guard`]).
+    /// The bound is applied after the acceleration limits: approaching an
+    /// obstacle, the guard wins.
+    pub fn set_envelope(&mut self, envelope: SpeedEnvelope) {
+        self.envelope = envelope;
     }
 
     /// The command of the last step.
@@ -115,18 +125,20 @@ impl Servo {
         self.track(wanted, heading, dt)
     }
 
-    /// One servo period that stops translating (at the acceleration limit)
-    /// and turns on the spot at `omega` (rad/s, within the turn limits):
-    /// what a robot stopped for stale sonar may still do, since turning
-    /// sweeps no new ground.
-    pub fn turn_in_place(&mut self, omega: f64, heading: f64, dt: f64) -> DriveCommand {
+    /// One servo period that brakes the translation at `decel` (m/s²) and
+    /// turns on the spot at `omega` (rad/s, within the turn limits): what a
+    /// robot stopped for stale sonar may still do, since turning sweeps no
+    /// new ground.
+    pub fn turn_in_place(&mut self, omega: f64, decel: f64, heading: f64, dt: f64) -> DriveCommand {
         let dt = usable_period(dt);
         let heading_ok = if heading.is_finite() { heading } else { 0.0 };
-        let n = Vector2::new(-heading_ok.sin(), heading_ok.cos());
+        let h = Vector2::new(heading_ok.cos(), heading_ok.sin());
+        let n = Vector2::new(-h.y, h.x);
         let offset = if self.reversing { -self.offset_m } else { self.offset_m };
         let omega = if omega.is_finite() { omega } else { 0.0 };
-        // P moves sideways at ω·b: no component along the heading.
-        self.track(n * omega * offset, heading, dt)
+        let u = step_towards(self.last.u, 0.0, decel.max(0.0) * dt);
+        // P moves sideways at ω·b, and along the heading only as u brakes.
+        self.track(h * u + n * omega * offset, heading, dt)
     }
 
     /// Drives the control point towards `wanted` (world frame) within limits.
@@ -154,6 +166,7 @@ impl Servo {
         let mut omega = (wanted.dot(&n) / offset).clamp(-w_max, w_max);
         u = step_towards(self.last.u, u, l.max_accel_mps2 * dt);
         omega = step_towards(self.last.omega, omega, l.max_turn_accel_rps2 * dt);
+        u = self.envelope.clamp(u);
 
         let (mut v_right, mut v_left) = wheel_speeds(u, omega, self.wheel_base_m);
         let fastest = v_right.abs().max(v_left.abs());
@@ -337,13 +350,13 @@ mod tests {
         s.step(&pull(Vector2::new(0.5, 0.0)), 0.0, 0.01);
         assert!(s.last().u > 0.4);
         for _ in 0..20 {
-            s.turn_in_place(5.0, 0.0, 0.01);
+            s.turn_in_place(5.0, 100.0, 0.0, 0.01);
         }
         let c = s.last();
         assert_eq!(c.u, 0.0, "no translation: {c:?}");
         assert_eq!(c.omega, 2.0, "clamped to the turn limit: {c:?}");
         assert!((c.v_right + c.v_left).abs() < 1e-12);
-        let c = s.turn_in_place(f64::NAN, 0.0, 0.01);
+        let c = s.turn_in_place(f64::NAN, 100.0, 0.0, 0.01);
         assert!(c.omega < 2.0, "a NaN request slows the turn: {c:?}");
     }
 }

@@ -4,7 +4,9 @@
 //! and the servo every T1, and what the feedback says. The loop glue around
 //! it reads the clock and the backend and moves bytes; nothing here does.
 //!
-//! A stopped robot is never wedged: the watchdog and deadman stops end with
+//! Whatever the planner asks, the approach guard ([`super::guard`]) keeps
+//! the speed towards any echo low enough to stop outside the sonar's blind
+//! zone. A stopped robot is never wedged: the watchdog and deadman stops end with
 //! the next valid command, and a robot stopped for stale sonar may still
 //! turn on the spot. A robot held still by the avoidance can always back
 //! off or turn away (see [`super::servo`]). Only the e-stop holds it still
@@ -20,6 +22,7 @@ use teleop_protocol::{MAX_VECTORS, Role, WIRE_VERSION};
 use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
 use super::gains::GainChangeError;
+use super::guard::{ApproachGuard, SpeedEnvelope};
 use super::impedance::VirtualDynamics;
 use super::profile::Profile;
 use super::servo::{DriveCommand, Servo};
@@ -135,6 +138,7 @@ pub struct Supervisor {
     config: SupervisorConfig,
     dap: Dap,
     servo: Servo,
+    guard: ApproachGuard,
     lease: Lease,
     gate: CommandGate,
     watchdog: Watchdog,
@@ -179,7 +183,9 @@ impl Supervisor {
             max_x_d: 1.0,
             max_age_s: config.command_timeout_s,
         };
+        let guard = ApproachGuard::for_ring(&config.layout, config.brake_decel_mps2.min(p.limits.max_accel_mps2));
         Ok(Supervisor {
+            guard,
             dynamics: VirtualDynamics::coast(p.gains.m_s),
             dap,
             servo,
@@ -367,6 +373,8 @@ impl Supervisor {
             self.force = Vector2::zeros();
             self.vectors.clear();
             self.last_dap_s = None;
+            // Turning only; the guard has nothing current to say.
+            self.servo.set_envelope(SpeedEnvelope::UNLIMITED);
         }
 
         let heading = sensors.odometry.rotation.angle();
@@ -374,7 +382,8 @@ impl Supervisor {
             Some(_) => self.servo.brake(self.config.brake_decel_mps2, heading, dt),
             None if self.sonar_stale => {
                 let omega = command.v_d.y / p.control_offset_m;
-                self.servo.turn_in_place(omega, heading, dt)
+                self.servo
+                    .turn_in_place(omega, self.config.brake_decel_mps2, heading, dt)
             }
             None => self.servo.step(&self.dynamics, heading, dt),
         };
@@ -467,6 +476,10 @@ impl Supervisor {
         });
         self.dynamics = out.dynamics;
         self.force = out.feedback_force;
+        if out.fault.is_none() {
+            self.servo
+                .set_envelope(self.guard.envelope(&self.config.layout, &out.ranges));
+        }
         self.dap_fault = out.fault.is_some();
         let mut along: Vec<Vector2<f64>> = out.repulsions.iter().map(|r| r.along).collect();
         along.sort_by(|a, b| a.norm().total_cmp(&b.norm()));

@@ -240,6 +240,9 @@ impl ServeConfig {
                     None => Scenario::parse(BUILTIN_SCENARIO, "built-in cluttered-room.toml")?,
                 };
                 let seed = self.seed.unwrap_or(scenario.seed);
+                // The scenario's `[gains]` apply live as they do in `simulate`.
+                profile.gains = crate::simulate::scenario_gains(&scenario, profile.gains)
+                    .map_err(|e| invalid("scenario", e.to_string()))?;
                 BackendChoice::Sim {
                     scenario: Box::new(scenario),
                     seed,

@@ -119,6 +119,46 @@ pub fn start(
     })
 }
 
+/// What `robot-daemon serve` does: starts the daemon, runs until Ctrl-C
+/// (SIGINT) or SIGTERM, brings the robot to rest, and returns the loop's
+/// report. Call inside tokio.
+pub async fn run_until_signal(settings: &ServeSettings, identity: &Identity) -> Result<LoopReport, ServeError> {
+    let robot = start(settings, identity, backend(settings)?)?;
+    match (robot.local_addr, &settings.dial) {
+        (Some(addr), _) => tracing::info!(%addr, "listening for operator stations"),
+        (None, Some((addr, name))) => tracing::info!(%addr, %name, "dialling the operator station"),
+        (None, None) => {}
+    }
+    let mut terminate =
+        tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).map_err(ServeError::Signal)?;
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => r.map_err(ServeError::Signal)?,
+        _ = terminate.recv() => {}
+    }
+    tracing::info!("signal received: stopping the robot");
+    let report = robot.shutdown().await.ok_or(ServeError::LoopPanicked)?;
+    tracing::info!(
+        ticks = report.ticks,
+        overruns = report.overruns,
+        "robot at rest; exiting"
+    );
+    Ok(report)
+}
+
+/// `serve` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// It did not start.
+    #[error(transparent)]
+    Start(#[from] StartError),
+    /// Signals cannot be awaited.
+    #[error("cannot wait for Ctrl-C: {0}")]
+    Signal(std::io::Error),
+    /// The control loop thread panicked; the base may not have been stopped.
+    #[error("the control loop thread panicked")]
+    LoopPanicked,
+}
+
 /// How long the endpoint may take to tell peers it closes.
 const CLOSE_GRACE: Duration = Duration::from_millis(500);
 
