@@ -194,12 +194,18 @@ pub async fn drive(options: DriveOptions) -> Result<DriveReport, DriveError> {
         Dial::Connect { .. } => SocketAddr::from(([0, 0, 0, 0], 0)),
     };
     let endpoint = options.identity.endpoint(bind)?;
-    let session = open(&endpoint, &options.dial, options.role, &options.client_name).await?;
-    let span = tracing::info_span!("session", id = format_args!("{:012x}", session.welcome.session_id));
-    let report = run(session, options).instrument(span).await;
+    let report = drive_on(&endpoint, options).await;
     endpoint.close(0u32.into(), b"operator done");
     let _ = tokio::time::timeout(Duration::from_millis(500), endpoint.wait_idle()).await;
-    Ok(report)
+    report
+}
+
+/// Runs a whole session on an endpoint the caller made (e.g. one already
+/// listening for a robot to dial it); `options.identity` is not used.
+pub async fn drive_on(endpoint: &quinn::Endpoint, options: DriveOptions) -> Result<DriveReport, DriveError> {
+    let session = open(endpoint, &options.dial, options.role, &options.client_name).await?;
+    let span = tracing::info_span!("session", id = format_args!("{:012x}", session.welcome.session_id));
+    Ok(run(session, options).instrument(span).await)
 }
 
 async fn run(session: Session, options: DriveOptions) -> DriveReport {

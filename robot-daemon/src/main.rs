@@ -158,12 +158,16 @@ fn serve_command(args: ServeArgs) -> Result<(), Failure> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let report = runtime
-        .block_on(serve::run_until_signal(&settings, &identity))
-        .map_err(|e| match e {
-            serve::ServeError::Start(e) => Failure::Input(e.into()),
-            other => Failure::Other(other.into()),
-        })?;
+    let report = runtime.block_on(async {
+        let backend = serve::backend(&settings).map_err(|e| Failure::Input(e.into()))?;
+        let robot = serve::start(&settings, &identity, backend).map_err(|e| Failure::Input(e.into()))?;
+        match (robot.local_addr, &settings.dial) {
+            (Some(addr), _) => tracing::info!(%addr, "listening for operator stations"),
+            (None, Some((addr, name))) => tracing::info!(%addr, %name, "dialling the operator station"),
+            (None, None) => {}
+        }
+        serve::until_signal(robot).await.map_err(|e| Failure::Other(e.into()))
+    })?;
     println!("{}", serde_json::to_string_pretty(&report).context("report")?);
     Ok(())
 }

@@ -121,6 +121,11 @@ impl RawSession {
         Ok(RawSession { session, endpoint })
     }
 
+    /// Wraps a session the caller opened on `endpoint`.
+    pub fn from_session(session: Session, endpoint: quinn::Endpoint) -> RawSession {
+        RawSession { session, endpoint }
+    }
+
     /// Sends a command datagram.
     pub fn command(&self, command: Command) -> anyhow::Result<()> {
         self.bytes(codec::encode(&up::Datagram::Command(command), MAX_DATAGRAM_BYTES)?)

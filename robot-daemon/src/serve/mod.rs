@@ -119,16 +119,9 @@ pub fn start(
     })
 }
 
-/// What `robot-daemon serve` does: starts the daemon, runs until Ctrl-C
-/// (SIGINT) or SIGTERM, brings the robot to rest, and returns the loop's
-/// report. Call inside tokio.
-pub async fn run_until_signal(settings: &ServeSettings, identity: &Identity) -> Result<LoopReport, ServeError> {
-    let robot = start(settings, identity, backend(settings)?)?;
-    match (robot.local_addr, &settings.dial) {
-        (Some(addr), _) => tracing::info!(%addr, "listening for operator stations"),
-        (None, Some((addr, name))) => tracing::info!(%addr, %name, "dialling the operator station"),
-        (None, None) => {}
-    }
+/// What `robot-daemon serve` does once started: runs until Ctrl-C (SIGINT)
+/// or SIGTERM, brings the robot to rest, and returns the loop's report.
+pub async fn until_signal(robot: RobotHandle) -> Result<LoopReport, ServeError> {
     let mut terminate =
         tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).map_err(ServeError::Signal)?;
     tokio::select! {
