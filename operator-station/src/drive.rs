@@ -23,7 +23,8 @@ use tracing::Instrument;
 
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick};
-use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque, micros};
+use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
+use teleop_protocol::micros;
 
 /// Who dials whom. The roles in the session do not depend on it.
 #[derive(Debug, Clone)]

@@ -6,6 +6,7 @@
 //! ([`input`], [`keyboard`]), the QUIC session ([`drive`]) and the
 //! in-process demo ([`demo`]).
 
+pub mod config;
 pub mod demo;
 pub mod drive;
 pub mod gpp;

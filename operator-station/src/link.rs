@@ -6,6 +6,7 @@
 use hdrhistogram::Histogram;
 use nalgebra::{Isometry2, Vector2};
 use serde::Serialize;
+use teleop_protocol::micros;
 use teleop_protocol::operator_to_robot::Command;
 use teleop_protocol::robot_to_operator::{Feedback, Pong, Status, Welcome};
 
@@ -380,9 +381,4 @@ impl Link {
         }
         (1.0 - self.received as f64 / self.newest_feedback_seq as f64).clamp(0.0, 1.0)
     }
-}
-
-/// Seconds to whole microseconds, saturating (a negative time is 0).
-pub fn micros(s: f64) -> u64 {
-    (s * 1e6).clamp(0.0, u64::MAX as f64) as u64
 }

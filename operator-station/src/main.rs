@@ -1,16 +1,15 @@
 //! The `operator-station` command line.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use operator_station::config::DriveConfig;
 use operator_station::demo::{self, DemoOptions};
-use operator_station::drive::{Dial, DriveOptions, drive};
+use operator_station::drive::{DriveOptions, drive};
 use operator_station::haptics::TerminalIndicator;
 use operator_station::input;
-use operator_station::link::HapticConfig;
 use robot_daemon::serve::config::ServeConfig;
 use teleop_protocol::Role;
 use teleop_protocol::quic::Identity;
@@ -62,30 +61,11 @@ struct DemoArgs {
 
 #[derive(clap::Args)]
 struct DriveArgs {
-    /// Dial the robot daemon at this address.
-    #[arg(long, required_unless_present = "listen", conflicts_with = "listen")]
-    connect: Option<SocketAddr>,
-    /// Wait for a robot daemon started with `serve --dial` to call this address.
+    /// Configuration file (TOML); flags override its fields. See deploy/operator.toml.
     #[arg(long)]
-    listen: Option<SocketAddr>,
-    /// Directory with ca.pem and this operator's NAME.pem / NAME.key.
-    #[arg(long)]
-    certs: PathBuf,
-    /// Our certificate name in the certificate directory.
-    #[arg(long, default_value = "operator")]
-    name: String,
-    /// The robot's certificate name.
-    #[arg(long, default_value = "robot")]
-    robot_name: String,
-    /// Stick source: `keyboard`, `script:FILE.csv` or `route:SCENARIO.toml`.
-    #[arg(long, default_value = "keyboard")]
-    input: String,
-    /// Join as an observer: feedback only, no commands.
-    #[arg(long)]
-    observe: bool,
-    /// End after this many seconds.
-    #[arg(long)]
-    time_limit: Option<f64>,
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    flags: DriveConfig,
     /// Write the session report (commands, feedback, RTT, loss, watchdog time, peak force) as JSON here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -165,27 +145,28 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
 }
 
 async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
-    let identity = Identity::load(&args.certs, &args.name)?;
-    let dial = match (args.connect, args.listen) {
-        (Some(addr), _) => Dial::Connect {
-            addr,
-            server_name: args.robot_name.clone(),
-        },
-        (None, Some(addr)) => Dial::Listen { addr },
-        (None, None) => anyhow::bail!("give --connect ADDR or --listen ADDR"),
+    let file = match &args.config {
+        Some(path) => DriveConfig::load(path)?,
+        None => DriveConfig::default(),
     };
-    let role = if args.observe { Role::Observer } else { Role::Controller };
-    let source = input::open(&args.input, None)?;
+    let settings = file.overridden_by(args.flags).settle()?;
+    let identity = Identity::load(&settings.certs, &settings.name)?;
+    let role = if settings.observe {
+        Role::Observer
+    } else {
+        Role::Controller
+    };
+    let source = input::open(&settings.input, None)?;
     let report = drive(DriveOptions {
-        dial,
+        dial: settings.dial,
         identity,
-        client_name: args.name.clone(),
+        client_name: settings.name.clone(),
         role,
         input: source,
         haptic: Box::new(TerminalIndicator::default()),
-        haptics: HapticConfig::default(),
+        haptics: settings.haptics,
         status_line: !args.quiet,
-        time_limit_s: args.time_limit,
+        time_limit_s: settings.time_limit_s,
     })
     .await?;
     let json = serde_json::to_string_pretty(&report)?;

@@ -169,7 +169,7 @@ mod tests {
         bytes.push(0);
         assert_eq!(decode::<up::Datagram>(&bytes, 64), Err(DecodeError::TrailingBytes(1)));
         assert!(matches!(
-            decode::<up::Datagram>(&vec![0; 65], 64),
+            decode::<up::Datagram>(&[0; 65], 64),
             Err(DecodeError::TooLarge { len: 65, max: 64 })
         ));
         bytes.truncate(10);

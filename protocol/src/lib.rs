@@ -39,6 +39,12 @@ pub const MAX_RANGES: usize = 32;
 /// farthest first by the robot.
 pub const MAX_VECTORS: usize = 8;
 
+/// Seconds to whole microseconds, the wire's unit of time, saturating (a
+/// negative or NaN time is 0).
+pub fn micros(s: f64) -> u64 {
+    (s * 1e6).clamp(0.0, u64::MAX as f64) as u64
+}
+
 /// Whether two peers can talk: same [`WIRE_VERSION`].
 pub fn compatible(version: u16) -> bool {
     version == WIRE_VERSION

@@ -17,7 +17,7 @@ use teleop_protocol::operator_to_robot::{Command, SetParams};
 use teleop_protocol::robot_to_operator::{
     CommandEcho, Counters, Feedback, LimitsInfo, Periods, Reject, SonarInfo, Status, Welcome,
 };
-use teleop_protocol::{MAX_VECTORS, Role, WIRE_VERSION};
+use teleop_protocol::{MAX_VECTORS, Role, WIRE_VERSION, micros};
 
 use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
@@ -525,9 +525,4 @@ impl Supervisor {
 
 fn named(gains: &super::gains::Gains) -> Vec<(String, f64)> {
     gains.named().iter().map(|&(n, v)| (n.to_owned(), v)).collect()
-}
-
-/// Seconds to whole microseconds, saturating (a negative time is 0).
-pub fn micros(s: f64) -> u64 {
-    (s * 1e6).clamp(0.0, u64::MAX as f64) as u64
 }

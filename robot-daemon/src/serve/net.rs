@@ -20,7 +20,7 @@ use tracing::Instrument;
 
 use super::control::{Clock, Inbound};
 use crate::core::session::SessionId;
-use crate::core::supervisor::micros;
+use teleop_protocol::micros;
 
 /// How long a new connection has to open its control stream and say hello.
 pub const HELLO_TIMEOUT: Duration = Duration::from_secs(5);

@@ -1,0 +1,16 @@
+//! The shipped robot configuration parses with the real structs and
+//! settles into valid settings: the example can never drift from the code.
+
+use std::path::Path;
+
+use robot_daemon::serve::config::ServeConfig;
+
+#[test]
+fn deploy_robot_toml_parses_and_settles() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/robot.toml");
+    let config = ServeConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(config.command_timeout_ms, Some(150));
+    let settings = config.settle().unwrap_or_else(|e| panic!("{e}"));
+    assert!(settings.command_timeout_s <= 0.2);
+    assert_eq!(settings.listen.map(|a| a.port()), Some(4433));
+}
