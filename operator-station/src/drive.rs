@@ -72,7 +72,7 @@ pub enum DriveError {
     #[error(transparent)]
     Tls(#[from] TlsError),
     /// The robot could not be reached or the handshake failed.
-    #[error("cannot connect to {addr}: {why}")]
+    #[error("cannot connect to {addr}: {why} (is the peer running, and its UDP port open?)")]
     Connect {
         /// Whom we dialled or where we listened.
         addr: String,
@@ -440,7 +440,7 @@ fn lock(link: &Mutex<Link>) -> MutexGuard<'_, Link> {
 
 /// The one-line live status: RTT, loss, command age, F_b and τ_b, watchdog.
 pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
-    let ms = |v: Option<f64>| v.map_or("   -".to_string(), |v| format!("{v:4.0}"));
+    let ms = |v: Option<f64>| v.map_or("    -".to_string(), |v| format!("{v:5.1}"));
     let flags = s.status;
     let state = if flags.has(Status::ESTOP) {
         "E-STOP (r resets)"

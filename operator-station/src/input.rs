@@ -75,7 +75,9 @@ pub enum InputError {
     #[error(transparent)]
     Scenario(#[from] sim_robot::scenario::ScenarioError),
     /// The keyboard needs a terminal.
-    #[error("keyboard input needs a terminal: {0} (use --input script:FILE.csv or route:SCENARIO.toml without one)")]
+    #[error(
+        "keyboard input needs a terminal: {0} (without one, use --input route in the demo, script:FILE.csv or route:SCENARIO.toml)"
+    )]
     NoTerminal(String),
 }
 

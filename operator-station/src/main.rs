@@ -80,7 +80,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => a.quiet,
         Command::Drive(a) => a.quiet,
     };
-    init_logging(&cli.log_format, if quiet { "info" } else { "warn" });
+    init_logging(&cli.log_format, if quiet { "info" } else { "warn" }, !quiet);
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -101,7 +101,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", causes(&e));
             ExitCode::from(2)
         }
     }
@@ -179,16 +179,70 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Logs to stderr, levels from RUST_LOG (else `default`), as text or JSON.
-fn init_logging(format: &str, default: &str) {
+/// Logs to stderr, levels from RUST_LOG (else `default`), as text or JSON;
+/// around a status line on a terminal, through [`StatusSafe`].
+fn init_logging(format: &str, default: &str, status_line: bool) {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let terminal = std::io::stderr().is_terminal();
+    let status_safe = status_line && terminal;
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr);
+        .with_ansi(terminal)
+        .with_writer(move || StatusSafe {
+            stderr: std::io::stderr(),
+            active: status_safe,
+        });
     if format == "json" {
         builder.json().init();
     } else {
         builder.init();
     }
+}
+
+/// Stderr for log lines that share the terminal with the status line:
+/// clears the status line first, and ends lines with CR LF, which a
+/// terminal in raw mode (keyboard input) needs to return to column 0.
+struct StatusSafe {
+    stderr: std::io::Stderr,
+    active: bool,
+}
+
+impl std::io::Write for StatusSafe {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if !self.active {
+            return self.stderr.write(buf);
+        }
+        let mut out = Vec::with_capacity(buf.len() + 8);
+        out.extend_from_slice(b"\r\x1b[K");
+        for &b in buf {
+            if b == b'\n' {
+                out.push(b'\r');
+            }
+            out.push(b);
+        }
+        self.stderr.write_all(&out)?;
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.stderr.flush()
+    }
+}
+
+/// The error and its causes on one line, skipping a cause whose text the
+/// message before it already includes (our errors name their source).
+fn causes(e: &anyhow::Error) -> String {
+    let mut line = e.to_string();
+    let mut last = line.clone();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !last.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+        last = text;
+    }
+    line
 }
