@@ -115,7 +115,7 @@ const CLOCK_DRIFT: f64 = 500e-6;
 /// Lateness is measured without synchronised clocks: the gate keeps the
 /// smallest (arrival − send) offset seen, the fastest trip the path has
 /// offered, and counts each command's lateness beyond it. The floor rises at
-/// [`CLOCK_DRIFT`] so that clock drift is not mistaken for delay.
+/// 500 ppm so that clock drift is not mistaken for delay.
 #[derive(Debug, Clone)]
 pub struct CommandGate {
     bounds: CommandBounds,
