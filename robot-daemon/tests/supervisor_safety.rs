@@ -1128,3 +1128,29 @@ fn a_stale_sonar_stop_uses_the_configured_brake_rate() {
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+// 10. Command latency ------------------------------------------------------
+
+/// A command that arrives between two DAP cycles must reach the wheels in
+/// the next servo period, not at the next scan up to T2 later (the issue's
+/// goal: arrival to wheel command within one servo period).
+#[test]
+fn a_command_between_dap_cycles_reaches_the_wheels_in_the_next_servo_period() {
+    let mut rig = Rig::free_space();
+    let cruise = rig.run(2.0, Some([0.6, 0.0]));
+    let before = cruise.last().expect("ticks").tick.drive;
+    assert!(before.u > 0.5, "not cruising: {before:?}");
+    // Step to a tick that is not a DAP tick, then send a turn request.
+    while rig.k.is_multiple_of(rig.ticks_per_scan) {
+        rig.advance();
+    }
+    rig.send([0.6, 0.6], true).expect("valid");
+    let next = rig.advance();
+    assert_eq!(next.tick.first_applied_at_s, Some(next.t));
+    assert!(
+        next.tick.drive.omega > before.omega + 0.01,
+        "the turn request did not change the wheels this period: {:?} then {:?}",
+        before,
+        next.tick.drive
+    );
+}

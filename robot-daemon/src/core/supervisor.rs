@@ -23,8 +23,9 @@ use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
 use super::gains::GainChangeError;
 use super::guard::{ApproachGuard, SpeedEnvelope};
-use super::impedance::VirtualDynamics;
+use super::impedance::{VirtualDynamics, attraction_dynamics};
 use super::profile::Profile;
+use super::reference::reference;
 use super::servo::{DriveCommand, Servo};
 use super::session::{CommandBounds, CommandGate, Lease, Rejection, SessionId, Watchdog};
 use super::sonar::SonarLayout;
@@ -148,6 +149,7 @@ pub struct Supervisor {
     shutting_down: bool,
     counters: Counters,
     dynamics: VirtualDynamics,
+    repulsion: (Vector2<f64>, f64),
     force: Vector2<f64>,
     vectors: Vec<[f32; 2]>,
     dap_fault: bool,
@@ -187,6 +189,7 @@ impl Supervisor {
         Ok(Supervisor {
             guard,
             dynamics: VirtualDynamics::coast(p.gains.m_s),
+            repulsion: (Vector2::zeros(), 0.0),
             dap,
             servo,
             lease: Lease::default(),
@@ -375,6 +378,11 @@ impl Supervisor {
             self.last_dap_s = None;
             // Turning only; the guard has nothing current to say.
             self.servo.set_envelope(SpeedEnvelope::UNLIMITED);
+        } else if self.pending_effect.is_some() && !self.dap_fault {
+            // A new command between DAP cycles takes effect now: the
+            // operator's pull (eq 10-13) follows it at once, the obstacles'
+            // forces stay those of the last scan.
+            self.retarget(command);
         }
 
         let heading = sensors.odometry.rotation.angle();
@@ -464,6 +472,14 @@ impl Supervisor {
         }
     }
 
+    fn retarget(&mut self, command: OperatorCommand) {
+        let gains = self.dap.gains();
+        let r = reference(&self.pose, command.x_d, command.v_d);
+        let position = self.pose.translation.vector.into();
+        let (drive, damping) = self.repulsion;
+        self.dynamics = attraction_dynamics(gains, position, &r).plus(drive, damping);
+    }
+
     fn plan(&mut self, command: OperatorCommand, dt: f64) {
         // `plan` runs only with a fresh scan.
         let Some(scan) = self.scan.as_ref() else { return };
@@ -475,6 +491,9 @@ impl Supervisor {
             dt,
         });
         self.dynamics = out.dynamics;
+        self.repulsion = out.repulsions.iter().fold((Vector2::zeros(), 0.0), |(drive, damping), r| {
+            (drive + self.pose.rotation * r.push, damping + r.damping)
+        });
         self.force = out.feedback_force;
         if out.fault.is_none() {
             self.servo
