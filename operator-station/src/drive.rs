@@ -453,7 +453,7 @@ pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
     } else if flags.has(Status::SONAR_STALE) {
         "sonar stale: turn only"
     } else if flags.has(Status::DEADMAN_RELEASED) {
-        "deadman released (space)"
+        "deadman released (hold space)"
     } else {
         "driving"
     };

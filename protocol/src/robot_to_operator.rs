@@ -191,6 +191,11 @@ pub struct Counters {
     pub overruns: u64,
     /// Contact onsets the backend detected (the simulator's ground truth).
     pub contacts: u32,
+    /// Datagrams dropped before the control loop: observers' commands, and
+    /// any arriving while the loop's inbox was full.
+    pub dropped: u64,
+    /// Connections refused in the TLS handshake (no or foreign certificate).
+    pub refused_handshakes: u64,
 }
 
 /// Every datagram the robot sends.

@@ -25,6 +25,12 @@ pub trait Backend: Send {
     fn sense(&mut self, now_s: f64) -> Sensors<'_>;
     /// Sends the wheel command, held until the next call.
     fn actuate(&mut self, drive: &DriveCommand, now_s: f64);
+    /// Stops the drives for good: called when the control loop ends, for
+    /// whatever reason, so the base never keeps a last wheel command.
+    fn halt(&mut self, now_s: f64) {
+        self.actuate(&DriveCommand::default(), now_s);
+    }
+
     /// The true pose, where the backend knows it (the simulator).
     fn truth(&self) -> Option<Isometry2<f64>> {
         None

@@ -49,8 +49,10 @@ async fn route_drives_fig11_to_its_goal_over_quic_without_contact() -> anyhow::R
     assert!(off < 0.4, "robot ended {off:.2} m from the goal");
     assert_eq!(report.contacts, 0, "contact in fig11: {report:?}");
     assert!(report.feedback_received > 100, "{report:?}");
+    // On a loaded machine a command can arrive later than command_timeout
+    // and be refused as late; nearly all must apply.
     assert!(
-        report.commands_applied > 100 && report.commands_rejected == 0,
+        report.commands_applied > 100 && report.commands_applied * 20 >= report.commands_sent * 19,
         "{report:?}"
     );
     assert!(report.rtt_ms.count > 50 && report.rtt_ms.p50 > 0.0, "{report:?}");

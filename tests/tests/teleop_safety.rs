@@ -51,7 +51,8 @@ async fn a_second_controller_is_refused_naming_the_holder_and_may_observe() -> a
     assert!(f.status.has(Status::CONTROLLED), "{:?}", f.status);
     assert_eq!(f.ranges.len(), 16);
 
-    // An observer's commands are refused and move nothing.
+    // An observer's commands are dropped at the network edge (counted) and
+    // move nothing.
     let t0 = Instant::now();
     for seq in 1..=20 {
         observer.command(forward(seq, micros(t0), 0.5))?;
@@ -59,11 +60,7 @@ async fn a_second_controller_is_refused_naming_the_holder_and_may_observe() -> a
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
     let now = robot.telemetry.borrow().clone();
-    assert!(
-        now.feedback.counters.commands_rejected >= 20,
-        "{:?}",
-        now.feedback.counters
-    );
+    assert!(now.feedback.counters.dropped >= 20, "{:?}", now.feedback.counters);
     assert_eq!(now.feedback.counters.commands_applied, 0);
     assert_eq!(speed(&now), 0.0);
     assert!(observer.is_open(), "the observer was dropped for sending commands");
@@ -233,12 +230,17 @@ struct Pusher {
 
 impl Pusher {
     fn start(connection: quinn::Connection, t0: Instant) -> Pusher {
-        let sent = Arc::new(AtomicU64::new(0));
+        Pusher::start_after(connection, t0, 0)
+    }
+
+    /// A pusher whose first command has seq `last + 1`.
+    fn start_after(connection: quinn::Connection, t0: Instant, last: u64) -> Pusher {
+        let sent = Arc::new(AtomicU64::new(last));
         let (stop, mut stopped) = tokio::sync::watch::channel(false);
         let count = sent.clone();
         let task = tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_millis(20));
-            let mut seq = 0;
+            let mut seq = last;
             loop {
                 tokio::select! {
                     _ = tick.tick() => {}
@@ -343,8 +345,9 @@ async fn an_observers_estop_holds_the_robot_still_until_the_controller_resets_it
         assert_eq!(speed(t), 0.0, "moved after an observer's reset");
     }
 
-    // The controller's reset is not refused (the pong comes first) and the
-    // commands it keeps sending drive the robot again.
+    // The controller's reset is not refused (the pong comes first), but the
+    // stick it kept pushed does not move the robot: the deadman must be let
+    // go once after a reset.
     control(&mut controller, &up::Control::ResetEStop).await?;
     control(
         &mut controller,
@@ -358,10 +361,29 @@ async fn an_observers_estop_holds_the_robot_still_until_the_controller_resets_it
         down::Control::Pong(p) => assert_eq!(p.id, 7),
         other => panic!("the controller's reset was answered with {other:?}"),
     }
-    let released = until(&robot, "released", CONTROL_WAIT, |t| {
+    until(&robot, "released", CONTROL_WAIT, |t| {
         !t.feedback.status.has(Status::ESTOP)
     })
     .await?;
+    let pushed = Recorder::start(&robot);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let window = pushed.finish().await;
+    assert!(
+        window.iter().all(|t| speed(t) == 0.0),
+        "moved on a stick held through the e-stop"
+    );
+    let last = pusher.sent();
+    pusher.finish().await?;
+    let release = up::Command {
+        enable: false,
+        ..forward(last + 1, micros(t0), 0.0)
+    };
+    controller.command(release)?;
+    let released = until(&robot, "deadman let go", CONTROL_WAIT, |t| {
+        t.feedback.echo.is_some_and(|e| e.seq == last + 1)
+    })
+    .await?;
+    let pusher = Pusher::start_after(controller.session.connection.clone(), t0, last + 1);
     let moving = until(&robot, "driving again", MOTION_WAIT, |t| speed(t) > 0.3).await?;
     assert!(moving.t_s > released.t_s);
     assert!(speed(&moving) <= 0.5 + 1e-9);

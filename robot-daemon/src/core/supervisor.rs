@@ -107,7 +107,8 @@ pub enum StopReason {
     NoController,
     /// No valid command within `command_timeout`.
     Watchdog,
-    /// The controller released the deadman.
+    /// The controller released the deadman, or has not released it once
+    /// since the e-stop was reset.
     Deadman,
 }
 
@@ -146,6 +147,7 @@ pub struct Supervisor {
     applied: Option<Applied>,
     pending_effect: Option<f64>,
     estop: bool,
+    armed: bool,
     shutting_down: bool,
     counters: Counters,
     dynamics: VirtualDynamics,
@@ -198,6 +200,7 @@ impl Supervisor {
             applied: None,
             pending_effect: None,
             estop: false,
+            armed: true,
             shutting_down: false,
             counters: Counters::default(),
             force: Vector2::zeros(),
@@ -259,6 +262,9 @@ impl Supervisor {
         match result {
             Ok(()) => {
                 self.counters.commands_applied += 1;
+                if !command.enable {
+                    self.armed = true;
+                }
                 self.watchdog.feed(arrived_s);
                 self.applied = Some(Applied {
                     command: *command,
@@ -274,6 +280,13 @@ impl Supervisor {
     /// A datagram or control message that did not decode.
     pub fn undecodable(&mut self) {
         self.counters.undecodable += 1;
+    }
+
+    /// What the network edge counted: datagrams dropped before the loop and
+    /// refused handshakes, both since the daemon started.
+    pub fn edge_counts(&mut self, dropped: u64, refused_handshakes: u64) {
+        self.counters.dropped = dropped;
+        self.counters.refused_handshakes = refused_handshakes;
     }
 
     /// A servo period that started more than a period late.
@@ -313,12 +326,15 @@ impl Supervisor {
     }
 
     /// Releases the e-stop (controller only). The robot stays still until
-    /// a command newer than the reset arrives.
+    /// the operator has released the deadman once (a command with `enable`
+    /// false) and holds it again: a stick left pushed while the e-stop was
+    /// on does not move the robot the moment it is reset.
     pub fn reset_estop(&mut self, session: SessionId) -> Result<(), String> {
         if !self.lease.holds(session) {
             return Err("only the controller may reset the e-stop".into());
         }
         self.estop = false;
+        self.armed = false;
         self.watchdog.trip();
         self.applied = None;
         Ok(())
@@ -465,7 +481,7 @@ impl Supervisor {
             Some(StopReason::NoController)
         } else if self.watchdog.tripped(now_s) {
             Some(StopReason::Watchdog)
-        } else if self.applied.is_none_or(|a| !a.command.enable) {
+        } else if !self.armed || self.applied.is_none_or(|a| !a.command.enable) {
             Some(StopReason::Deadman)
         } else {
             None
@@ -491,9 +507,12 @@ impl Supervisor {
             dt,
         });
         self.dynamics = out.dynamics;
-        self.repulsion = out.repulsions.iter().fold((Vector2::zeros(), 0.0), |(drive, damping), r| {
-            (drive + self.pose.rotation * r.push, damping + r.damping)
-        });
+        self.repulsion = out
+            .repulsions
+            .iter()
+            .fold((Vector2::zeros(), 0.0), |(drive, damping), r| {
+                (drive + self.pose.rotation * r.push, damping + r.damping)
+            });
         self.force = out.feedback_force;
         if out.fault.is_none() {
             self.servo

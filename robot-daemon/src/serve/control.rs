@@ -1,11 +1,15 @@
-//! The control loop thread: every T1, drain the inbox, read the backend,
+//! The control loop thread: every T1, drain the inboxes, read the backend,
 //! step the supervisor, drive the base, and every feedback period send the
 //! feedback datagram to every session. It sleeps to absolute deadlines on
-//! its own OS thread (tokio's timer is 1 ms-granular) and never waits on the
-//! network: the inbox is drained with `try_recv`, and `send_datagram` only
-//! queues (quinn drops the oldest datagram when its small buffer is full).
+//! its own OS thread (tokio's timer is 1 ms-granular) and does not wait for
+//! the network: the inboxes are drained with `try_recv` (at most
+//! [`MAX_MESSAGES_PER_TICK`] a period), and `send_datagram` only queues
+//! (quinn drops the oldest datagram when its small buffer is full); it
+//! takes quinn's connection lock for that, which quinn holds only briefly.
 
 use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, TryRecvError};
 use std::time::{Duration, Instant};
 
@@ -89,7 +93,10 @@ pub enum Inbound {
         reply: oneshot::Sender<down::Control>,
     },
     /// E-stop from any session.
-    EStop,
+    EStop {
+        /// From whom.
+        session: SessionId,
+    },
     /// E-stop reset; the loop answers with `Refused` or nothing.
     ResetEStop {
         /// From whom.
@@ -169,12 +176,26 @@ struct Peer {
     seq: u64,
 }
 
+/// Most inbox messages handled in one servo period: a flood is spread over
+/// periods instead of stretching one.
+pub const MAX_MESSAGES_PER_TICK: usize = 256;
+
+/// What the loop reads from the network side.
+pub struct Inboxes {
+    /// Command datagrams (dropped by the sender when full).
+    pub datagrams: Receiver<Inbound>,
+    /// Session events (never dropped).
+    pub events: tokio::sync::mpsc::Receiver<Inbound>,
+    /// The edge's counters, copied into every feedback.
+    pub net: Arc<crate::serve::net::NetCounters>,
+}
+
 /// Runs the loop until a [`Inbound::Shutdown`] has brought the robot to rest
-/// (or the inbox's senders are all gone).
+/// (or the event inbox's senders are all gone), then halts the base.
 pub fn run(
     mut supervisor: Supervisor,
     mut backend: Box<dyn Backend>,
-    inbox: Receiver<Inbound>,
+    mut inboxes: Inboxes,
     clock: Clock,
     telemetry: watch::Sender<Telemetry>,
 ) -> LoopReport {
@@ -206,21 +227,32 @@ pub fn run(
         }
         deadline_s += period;
 
-        loop {
-            match inbox.try_recv() {
-                Ok(Inbound::Shutdown) => {
-                    supervisor.shutdown();
-                    shutdown_at.get_or_insert(now_s);
-                }
-                Ok(message) => handle(&mut supervisor, &mut peers, message),
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => {
-                    supervisor.shutdown();
-                    shutdown_at.get_or_insert(now_s);
+        let mut handled = 0;
+        while handled < MAX_MESSAGES_PER_TICK {
+            let message = match inboxes.events.try_recv() {
+                Ok(m) => m,
+                Err(tokio::sync::mpsc::error::TryRecvError::Empty) => match inboxes.datagrams.try_recv() {
+                    Ok(m) => m,
+                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
+                },
+                // The handle is gone without a shutdown: stop as if asked.
+                Err(tokio::sync::mpsc::error::TryRecvError::Disconnected) => Inbound::Shutdown,
+            };
+            handled += 1;
+            if let Inbound::Shutdown = message {
+                supervisor.shutdown();
+                shutdown_at.get_or_insert(now_s);
+                if inboxes.events.is_closed() {
                     break;
                 }
+            } else {
+                handle(&mut supervisor, &mut peers, message);
             }
         }
+        supervisor.edge_counts(
+            inboxes.net.dropped.load(Ordering::Relaxed),
+            inboxes.net.handshakes_failed.load(Ordering::Relaxed),
+        );
 
         let sensors = backend.sense(now_s);
         let step = supervisor.tick(now_s, &sensors);
@@ -245,6 +277,7 @@ pub fn run(
             break;
         }
     }
+    backend.halt(clock.now_s());
     LoopReport {
         ticks: tick,
         overruns: supervisor.counters().overruns,
@@ -286,28 +319,28 @@ fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, mes
             arrived_s,
         } => {
             if let Err(why) = supervisor.command(session, &command, arrived_s) {
-                tracing::debug!(session, %why, "command refused");
+                tracing::debug!(session = %hex(session), %why, "command refused");
             }
         }
         Inbound::Undecodable => supervisor.undecodable(),
         Inbound::SetParams { session, params, reply } => {
             let answer = match supervisor.set_params(session, &params) {
                 Ok((method, gains)) => {
-                    tracing::info!(session, %method, ?gains, "parameters changed");
+                    tracing::info!(session = %hex(session), %method, ?gains, "parameters changed");
                     down::Control::ParamsApplied { method, gains }
                 }
                 Err(reason) => down::Control::Refused { reason },
             };
             let _ = reply.send(answer);
         }
-        Inbound::EStop => {
-            tracing::warn!("e-stop latched");
+        Inbound::EStop { session } => {
+            tracing::warn!(session = %hex(session), "e-stop latched");
             supervisor.estop();
         }
         Inbound::ResetEStop { session, reply } => {
             let answer = supervisor.reset_estop(session).err();
             if answer.is_none() {
-                tracing::info!(session, "e-stop reset");
+                tracing::info!(session = %hex(session), "e-stop reset");
             }
             let _ = reply.send(answer);
         }
@@ -326,7 +359,7 @@ fn send_feedback(peers: &mut HashMap<SessionId, Peer>, feedback: &Feedback, sent
         let bytes = match codec::encode(&message, MAX_DATAGRAM_BYTES) {
             Ok(b) => b,
             Err(e) => {
-                tracing::error!(session, error = %e, "feedback does not fit a datagram");
+                tracing::error!(session = %hex(session), error = %e, "feedback does not fit a datagram");
                 *failed += 1;
                 continue;
             }
@@ -335,7 +368,7 @@ fn send_feedback(peers: &mut HashMap<SessionId, Peer>, feedback: &Feedback, sent
             Ok(()) => *sent += 1,
             Err(quinn::SendDatagramError::ConnectionLost(_)) => gone.push(session),
             Err(e) => {
-                tracing::warn!(session, error = %e, "feedback datagram refused");
+                tracing::warn!(session = %hex(session), error = %e, "feedback datagram refused");
                 *failed += 1;
             }
         }
@@ -343,4 +376,9 @@ fn send_feedback(peers: &mut HashMap<SessionId, Peer>, feedback: &Feedback, sent
     for session in gone {
         peers.remove(&session);
     }
+}
+
+/// A session id as the session spans print it.
+pub fn hex(session: SessionId) -> String {
+    format!("{session:012x}")
 }

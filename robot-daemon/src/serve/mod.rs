@@ -7,7 +7,7 @@ pub mod net;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::mpsc::sync_channel;
 use std::time::Duration;
 
 use teleop_protocol::quic::{Identity, TlsError};
@@ -19,8 +19,11 @@ use config::{BackendChoice, ServeSettings};
 use control::{Clock, Inbound, LoopReport, Telemetry};
 use net::{NetCounters, Shared};
 
-/// Messages the loop's inbox holds before the network side drops them.
+/// Command datagrams the loop's inbox holds before the network side drops
+/// them (a newer command is always on its way).
 const INBOX_CAPACITY: usize = 1024;
+/// Session events the other inbox holds before their senders wait.
+const EVENT_CAPACITY: usize = 256;
 
 /// The daemon could not start.
 #[derive(Debug, thiserror::Error)]
@@ -48,7 +51,7 @@ pub struct RobotHandle {
     /// Counts of refused handshakes and inbox overflows.
     pub net: Arc<NetCounters>,
     endpoint: quinn::Endpoint,
-    inbox: SyncSender<Inbound>,
+    events: tokio::sync::mpsc::Sender<Inbound>,
     control: std::thread::JoinHandle<LoopReport>,
 }
 
@@ -88,7 +91,14 @@ pub fn start(
     };
 
     let clock = Clock::start();
-    let (inbox, inbox_rx) = sync_channel(INBOX_CAPACITY);
+    let (datagrams, datagrams_rx) = sync_channel(INBOX_CAPACITY);
+    let (events, events_rx) = tokio::sync::mpsc::channel(EVENT_CAPACITY);
+    let net = Arc::new(NetCounters::default());
+    let inboxes = control::Inboxes {
+        datagrams: datagrams_rx,
+        events: events_rx,
+        net: net.clone(),
+    };
     let (telemetry_tx, telemetry) = watch::channel(Telemetry {
         t_s: 0.0,
         feedback: supervisor.feedback(0.0),
@@ -98,11 +108,10 @@ pub fn start(
     tracing::info!(backend = %backend.describe(), method = %settings.method, profile = settings.profile.name, "robot daemon starting");
     let control = std::thread::Builder::new()
         .name("control".into())
-        .spawn(move || control::run(supervisor, backend, inbox_rx, clock, telemetry_tx))
+        .spawn(move || control::run(supervisor, backend, inboxes, clock, telemetry_tx))
         .map_err(StartError::Thread)?;
 
-    let shared = Shared::new(inbox.clone(), clock);
-    let net = shared.counters.clone();
+    let shared = Shared::new(datagrams, events.clone(), clock, net.clone());
     if settings.listen.is_some() {
         tokio::spawn(net::listen(endpoint.clone(), shared.clone()));
     }
@@ -114,7 +123,7 @@ pub fn start(
         telemetry,
         net,
         endpoint,
-        inbox,
+        events,
         control,
     })
 }
@@ -164,10 +173,8 @@ impl RobotHandle {
     /// Brings the robot to rest, then closes every session: what Ctrl-C
     /// does. `None` if the loop thread had panicked.
     pub async fn shutdown(self) -> Option<LoopReport> {
-        // A full inbox is drained every servo period; retry until it takes.
-        while let Err(std::sync::mpsc::TrySendError::Full(_)) = self.inbox.try_send(Inbound::Shutdown) {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
+        // An error means the loop has ended already.
+        let _ = self.events.send(Inbound::Shutdown).await;
         let control = self.control;
         let report = tokio::task::spawn_blocking(move || control.join())
             .await

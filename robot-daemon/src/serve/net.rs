@@ -1,7 +1,14 @@
 //! The robot's network side (tokio + quinn): accept or dial connections,
 //! run each session's handshake, read its datagrams and control stream, and
-//! pass everything to the control loop through its bounded inbox with
-//! `try_send`. Nothing here decides anything; the supervisor does.
+//! pass everything to the control loop. Nothing here decides anything; the
+//! supervisor does.
+//!
+//! Two bounded inboxes: command datagrams go with `try_send` and are
+//! dropped (and counted) when the loop is behind, since a newer command is
+//! on its way; session events (join, leave, e-stop, parameters) are awaited
+//! into theirs, so none is ever lost, and a peer that floods the control
+//! stream only slows its own stream. Observers' command datagrams are
+//! dropped here, so that they cannot crowd out the controller's.
 
 use std::hash::{BuildHasher, RandomState};
 use std::net::SocketAddr;
@@ -31,11 +38,13 @@ pub const REDIAL_DELAY: Duration = Duration::from_secs(1);
 /// What every session task shares.
 #[derive(Clone)]
 pub struct Shared {
-    /// The loop's inbox.
-    pub inbox: SyncSender<Inbound>,
+    /// The loop's datagram inbox.
+    pub datagrams: SyncSender<Inbound>,
+    /// The loop's event inbox.
+    pub events: tokio::sync::mpsc::Sender<Inbound>,
     /// The robot's clock.
     pub clock: Clock,
-    /// Connections refused in the TLS handshake, and inbox overflows.
+    /// Connections refused in the TLS handshake, and dropped datagrams.
     pub counters: Arc<NetCounters>,
     ids: Arc<(RandomState, AtomicU64)>,
 }
@@ -45,17 +54,24 @@ pub struct Shared {
 pub struct NetCounters {
     /// Handshakes that failed (no certificate, wrong CA, wrong ALPN, ...).
     pub handshakes_failed: AtomicU64,
-    /// Messages dropped because the loop's inbox was full.
-    pub inbox_full: AtomicU64,
+    /// Datagrams dropped before the loop: observers' commands, or the
+    /// datagram inbox was full.
+    pub dropped: AtomicU64,
 }
 
 impl Shared {
-    /// Shared state around the loop's inbox.
-    pub fn new(inbox: SyncSender<Inbound>, clock: Clock) -> Shared {
+    /// Shared state around the loop's two inboxes.
+    pub fn new(
+        datagrams: SyncSender<Inbound>,
+        events: tokio::sync::mpsc::Sender<Inbound>,
+        clock: Clock,
+        counters: Arc<NetCounters>,
+    ) -> Shared {
         Shared {
-            inbox,
+            datagrams,
+            events,
             clock,
-            counters: Arc::default(),
+            counters,
             ids: Arc::new((RandomState::new(), AtomicU64::new(0))),
         }
     }
@@ -66,14 +82,23 @@ impl Shared {
         self.ids.0.hash_one(n) >> 16
     }
 
-    fn send(&self, message: Inbound) {
-        match self.inbox.try_send(message) {
+    /// A datagram's message: dropped and counted if the loop is behind.
+    fn datagram(&self, message: Inbound) {
+        match self.datagrams.try_send(message) {
             Ok(()) => {}
-            Err(TrySendError::Full(_)) => {
-                self.counters.inbox_full.fetch_add(1, Ordering::Relaxed);
-            }
+            Err(TrySendError::Full(_)) => self.drop_one(),
             Err(TrySendError::Disconnected(_)) => {}
         }
+    }
+
+    fn drop_one(&self) {
+        self.counters.dropped.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A session event: waits for room, never dropped (an error only once
+    /// the loop has ended).
+    async fn event(&self, message: Inbound) {
+        let _ = self.events.send(message).await;
     }
 }
 
@@ -148,14 +173,16 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
         client_name,
     } = hello;
     let (reply, answer) = oneshot::channel();
-    shared.send(Inbound::Join {
-        session,
-        role,
-        name: client_name.clone(),
-        version,
-        connection: connection.clone(),
-        reply,
-    });
+    shared
+        .event(Inbound::Join {
+            session,
+            role,
+            name: client_name.clone(),
+            version,
+            connection: connection.clone(),
+            reply,
+        })
+        .await;
     let welcome = match answer.await {
         Ok(Ok(welcome)) => welcome,
         Ok(Err(reject)) => {
@@ -168,11 +195,12 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
             return;
         }
     };
+    let role = welcome.role;
     if write_message(&mut send, &down::Control::Welcome(welcome))
         .await
         .is_err()
     {
-        shared.send(Inbound::Leave { session });
+        shared.event(Inbound::Leave { session }).await;
         return;
     }
     tracing::info!(%remote, client = %client_name, %role, "session open");
@@ -180,7 +208,7 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
     let datagrams = tokio::spawn(read_datagrams(connection.clone(), shared.clone(), session, role));
     let why = control(send, recv, &shared, session).await;
     datagrams.abort();
-    shared.send(Inbound::Leave { session });
+    shared.event(Inbound::Leave { session }).await;
     connection.close(0u32.into(), b"session over");
     tracing::info!(%remote, client = %client_name, reason = %why, "session closed");
 }
@@ -199,15 +227,19 @@ async fn refuse(connection: &quinn::Connection, send: Option<quinn::SendStream>,
 async fn read_datagrams(connection: quinn::Connection, shared: Shared, session: SessionId, role: Role) {
     while let Ok(bytes) = connection.read_datagram().await {
         let arrived_s = shared.clock.now_s();
+        if role == Role::Observer {
+            shared.drop_one();
+            continue;
+        }
         match codec::decode::<up::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
-            Ok(up::Datagram::Command(command)) => shared.send(Inbound::Command {
+            Ok(up::Datagram::Command(command)) => shared.datagram(Inbound::Command {
                 session,
                 command,
                 arrived_s,
             }),
             Err(e) => {
-                tracing::debug!(%role, error = %e, len = bytes.len(), "undecodable datagram");
-                shared.send(Inbound::Undecodable);
+                tracing::debug!(error = %e, len = bytes.len(), "undecodable datagram");
+                shared.datagram(Inbound::Undecodable);
             }
         }
     }
@@ -225,13 +257,13 @@ async fn control(
             Ok(Some(m)) => m,
             Ok(None) => return "operator finished the control stream".into(),
             Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
-                shared.send(Inbound::Undecodable);
+                shared.event(Inbound::Undecodable).await;
                 // The stream cannot be resynchronised past a bad length.
                 return format!("control message of {len} bytes over the {max}-byte limit");
             }
             Err(StreamError::Decode(e)) => {
                 tracing::warn!(error = %e, "undecodable control message");
-                shared.send(Inbound::Undecodable);
+                shared.event(Inbound::Undecodable).await;
                 continue;
             }
             Err(e) => return e.to_string(),
@@ -243,12 +275,12 @@ async fn control(
                 robot_time_us: micros(shared.clock.now_s()),
             })),
             up::Control::EStop => {
-                shared.send(Inbound::EStop);
+                shared.event(Inbound::EStop { session }).await;
                 None
             }
             up::Control::ResetEStop => {
                 let (reply, answer) = oneshot::channel();
-                shared.send(Inbound::ResetEStop { session, reply });
+                shared.event(Inbound::ResetEStop { session, reply }).await;
                 match answer.await {
                     Ok(Some(reason)) => Some(down::Control::Refused { reason }),
                     _ => None,
@@ -256,7 +288,7 @@ async fn control(
             }
             up::Control::SetParams(params) => {
                 let (reply, answer) = oneshot::channel();
-                shared.send(Inbound::SetParams { session, params, reply });
+                shared.event(Inbound::SetParams { session, params, reply }).await;
                 answer.await.ok()
             }
             up::Control::Hello(_) => Some(down::Control::Refused {
