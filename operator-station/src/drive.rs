@@ -72,7 +72,10 @@ pub enum DriveError {
     #[error(transparent)]
     Tls(#[from] TlsError),
     /// The robot could not be reached or the handshake failed.
-    #[error("cannot connect to {addr}: {why} (is the peer running, and its UDP port open?)")]
+    #[error(
+        "cannot connect to {addr}: {why} (check that the peer runs, that its UDP port is open, and that both \
+         certificates come from the same CA)"
+    )]
     Connect {
         /// Whom we dialled or where we listened.
         addr: String,
@@ -147,15 +150,37 @@ pub async fn open(
         Err(_) => return Err(DriveError::Handshake("no welcome within the timeout".into())),
     };
     match answer {
-        Some(down::Control::Welcome(welcome)) => Ok(Session {
-            connection,
-            send,
-            recv,
-            welcome,
-        }),
+        Some(down::Control::Welcome(welcome)) => {
+            check_welcome(&welcome).map_err(DriveError::Handshake)?;
+            Ok(Session {
+                connection,
+                send,
+                recv,
+                welcome,
+            })
+        }
+        Some(down::Control::Reject(Reject::LeaseHeld { holder })) => Err(DriveError::Rejected(Reject::LeaseHeld {
+            holder: teleop_protocol::printable_name(&holder),
+        })),
         Some(down::Control::Reject(reject)) => Err(DriveError::Rejected(reject)),
         other => Err(DriveError::Handshake(format!("expected a welcome, got {other:?}"))),
     }
+}
+
+/// The robot's welcome is input too: periods and limits the GPP will use
+/// must be numbers it can run with.
+fn check_welcome(w: &Welcome) -> Result<(), String> {
+    let p = &w.periods;
+    for (name, v, max) in [
+        ("gpp period", p.gpp_s, 10.0),
+        ("feedback period", p.feedback_s, 10.0),
+        ("top speed", w.limits.max_speed_mps, 20.0),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= max) {
+            return Err(format!("the robot's {name} is {v}, outside (0, {max}]"));
+        }
+    }
+    Ok(())
 }
 
 async fn connect(endpoint: &quinn::Endpoint, dial: &Dial) -> Result<quinn::Connection, DriveError> {

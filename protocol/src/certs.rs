@@ -148,11 +148,17 @@ fn write(path: &Path, text: &str, private: bool, written: &mut Vec<PathBuf>) -> 
         path: path.into(),
         source,
     };
-    fs::write(path, text).map_err(err)?;
-    if private {
-        use std::os::unix::fs::PermissionsExt;
-        fs::set_permissions(path, fs::Permissions::from_mode(0o600)).map_err(err)?;
-    }
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    // Private keys are created unreadable to others, never chmod-ed after.
+    let mode = if private { 0o600 } else { 0o644 };
+    let mut file = fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(mode)
+        .open(path)
+        .map_err(err)?;
+    file.write_all(text.as_bytes()).map_err(err)?;
     written.push(path.into());
     Ok(())
 }

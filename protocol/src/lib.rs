@@ -45,6 +45,19 @@ pub fn micros(s: f64) -> u64 {
     (s * 1e6).clamp(0.0, u64::MAX as f64) as u64
 }
 
+/// Longest peer name kept (characters).
+pub const MAX_NAME_CHARS: usize = 64;
+
+/// A peer-chosen name made safe to log and to show on another operator's
+/// terminal: at most [`MAX_NAME_CHARS`] characters, control characters
+/// (terminal escapes) replaced by `?`.
+pub fn printable_name(name: &str) -> String {
+    name.chars()
+        .take(MAX_NAME_CHARS)
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
+}
+
 /// Whether two peers can talk: same [`WIRE_VERSION`].
 pub fn compatible(version: u16) -> bool {
     version == WIRE_VERSION

@@ -206,6 +206,10 @@ pub fn transport() -> quinn::TransportConfig {
     t.max_idle_timeout(Some(IDLE_TIMEOUT.try_into().expect("idle timeout fits a QUIC varint")));
     t.datagram_send_buffer_size(DATAGRAM_SEND_BUFFER);
     t.datagram_receive_buffer_size(Some(DATAGRAM_RECEIVE_BUFFER));
+    // Control messages are small: a small window bounds what a peer can
+    // make us buffer.
+    t.stream_receive_window((4 * crate::MAX_CONTROL_BYTES as u32).into());
+    t.receive_window((8 * crate::MAX_CONTROL_BYTES as u32).into());
     // The control stream is the only one; refuse more.
     t.max_concurrent_bidi_streams(1u8.into());
     t.max_concurrent_uni_streams(0u8.into());

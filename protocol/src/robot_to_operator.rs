@@ -97,6 +97,12 @@ pub enum Reject {
     /// The daemon is shutting down.
     #[error("the robot daemon is shutting down")]
     ShuttingDown,
+    /// As many sessions as the robot serves are open.
+    #[error("the robot serves at most {limit} sessions at once; try again when one closes")]
+    Busy {
+        /// The limit.
+        limit: u16,
+    },
 }
 
 /// The robot's state, sent as a datagram to every session at the feedback

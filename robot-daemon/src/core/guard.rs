@@ -5,9 +5,10 @@
 //! obstacle's spring, so a hard enough push settles the robot closer than
 //! the transducers can hear (a reading under `min_range_m` is no echo at
 //! all), and from there into the wall. Whatever the planner asks, the
-//! translation speed towards any echo at distance d from the centre stays
-//! under √(2·a·(d − d_stop)): braking at `a` the robot halts at `d_stop`,
-//! which is outside the blind zone, so the obstacle stays in sight.
+//! translation speed v towards any echo at distance d from the centre stays
+//! where v·τ + v²/(2a) ≤ d − d_stop: after the scan's age τ and braking at
+//! `a`, the robot halts at `d_stop`, which is outside the blind zone, so the
+//! obstacle stays in sight.
 //!
 //! Only translation is limited, and only towards obstacles: a round robot
 //! can always turn on the spot, and back away from what is in front of it.
@@ -22,6 +23,9 @@ pub struct ApproachGuard {
     pub stop_distance_m: f64,
     /// Braking rate the envelope assumes (m/s²).
     pub decel_mps2: f64,
+    /// How old the scan the envelope comes from may be when it is used (s):
+    /// the robot travels blind for this long before it brakes.
+    pub latency_s: f64,
 }
 
 /// Margin beyond the blind zone the guard stops at (m): sonar noise is
@@ -30,12 +34,22 @@ const BLIND_ZONE_MARGIN_M: f64 = 0.03;
 
 impl ApproachGuard {
     /// Stops `BLIND_ZONE_MARGIN_M` outside the ring's blind zone (the mount
-    /// radius plus the shortest range), braking at `decel_mps2`.
-    pub fn for_ring(layout: &SonarLayout, decel_mps2: f64) -> ApproachGuard {
+    /// radius plus the shortest range), braking at `decel_mps2`, on scans
+    /// up to `latency_s` old.
+    pub fn for_ring(layout: &SonarLayout, decel_mps2: f64, latency_s: f64) -> ApproachGuard {
         ApproachGuard {
             stop_distance_m: layout.mount_radius_m + layout.min_range_m + BLIND_ZONE_MARGIN_M,
             decel_mps2,
+            latency_s: latency_s.max(0.0),
         }
+    }
+
+    /// The fastest approach that still halts at the stop distance from an
+    /// echo `distance_m` away: the positive root of v·τ + v²/(2a) = gap.
+    pub fn allowed_speed(&self, distance_m: f64) -> f64 {
+        let gap = (distance_m - self.stop_distance_m).max(0.0);
+        let a_tau = self.decel_mps2 * self.latency_s;
+        (a_tau * a_tau + 2.0 * self.decel_mps2 * gap).sqrt() - a_tau
     }
 
     /// The envelope for one scan.
@@ -47,7 +61,7 @@ impl ApproachGuard {
             if cos.abs() < 1e-3 {
                 continue;
             }
-            let allowed = (2.0 * self.decel_mps2 * (d - self.stop_distance_m).max(0.0)).sqrt();
+            let allowed = self.allowed_speed(d);
             // u·cos is the centre's speed towards the echo.
             let bound = allowed / cos.abs();
             if cos > 0.0 {
@@ -92,7 +106,7 @@ mod tests {
 
     #[test]
     fn an_echo_ahead_bounds_forward_speed_by_the_braking_distance() {
-        let g = ApproachGuard::for_ring(&ring(), 1.5);
+        let g = ApproachGuard::for_ring(&ring(), 1.5, 0.0);
         assert!((g.stop_distance_m - 0.38).abs() < 1e-12);
         let mut ranges = vec![10.7; 16];
         // Transducer 0 looks ahead: an echo 0.5 m from it is 0.7 m from the centre.
@@ -110,7 +124,7 @@ mod tests {
 
     #[test]
     fn side_echoes_bound_less_and_no_echo_bounds_nothing() {
-        let g = ApproachGuard::for_ring(&ring(), 1.5);
+        let g = ApproachGuard::for_ring(&ring(), 1.5, 0.0);
         let mut ranges = vec![10.7; 16];
         assert_eq!(g.envelope(&ring(), &ranges), SpeedEnvelope::UNLIMITED);
         // Transducer 4 looks left (90°): moving forward does not approach it.
@@ -121,5 +135,18 @@ mod tests {
         let env = g.envelope(&ring(), &ranges);
         let expected = (2.0 * 1.5 * (0.5 - 0.38f64)).sqrt() / 45f64.to_radians().cos();
         assert!((env.forward_max - expected).abs() < 1e-9, "{env:?}");
+    }
+
+    #[test]
+    fn an_old_scan_lowers_the_bound_so_the_robot_still_halts_in_time() {
+        let g = ApproachGuard::for_ring(&ring(), 1.5, 0.1);
+        for d in [0.5, 0.7, 1.0, 2.0] {
+            let v = g.allowed_speed(d);
+            // Blind for τ at v, then braking at a: exactly the gap.
+            let travel = v * g.latency_s + v * v / (2.0 * g.decel_mps2);
+            assert!((travel - (d - g.stop_distance_m)).abs() < 1e-9, "d {d}: v {v}");
+            assert!(v < ApproachGuard { latency_s: 0.0, ..g }.allowed_speed(d));
+        }
+        assert_eq!(g.allowed_speed(0.2), 0.0);
     }
 }

@@ -19,6 +19,8 @@ use teleop_protocol::robot_to_operator::{
 };
 use teleop_protocol::{MAX_VECTORS, Role, WIRE_VERSION, micros};
 
+use std::collections::HashSet;
+
 use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
 use super::gains::GainChangeError;
@@ -131,6 +133,20 @@ struct Applied {
     arrived_s: f64,
 }
 
+/// Longest period one tick integrates (s).
+const MAX_TICK_S: f64 = 0.1;
+
+/// Sessions served at once: one controller and observers.
+pub const MAX_SESSIONS: usize = 8;
+
+/// Gains a remote `SetParams` may not set to zero: without them nothing
+/// repels.
+const REQUIRED_GAINS: [&str; 2] = ["k_o", "rho_o"];
+
+/// A remote `SetParams` may set a gain to at most this many times its
+/// configured value (or 1 where that is smaller).
+const GAIN_CEILING: f64 = 20.0;
+
 /// Speeds below these count as standing still (m/s, rad/s).
 const STILL_MPS: f64 = 1e-3;
 const STILL_RPS: f64 = 1e-3;
@@ -142,6 +158,7 @@ pub struct Supervisor {
     servo: Servo,
     guard: ApproachGuard,
     lease: Lease,
+    sessions: HashSet<SessionId>,
     gate: CommandGate,
     watchdog: Watchdog,
     applied: Option<Applied>,
@@ -187,7 +204,13 @@ impl Supervisor {
             max_x_d: 1.0,
             max_age_s: config.command_timeout_s,
         };
-        let guard = ApproachGuard::for_ring(&config.layout, config.brake_decel_mps2.min(p.limits.max_accel_mps2));
+        // A scan is planned with one DAP period late at most, and the median
+        // filter delays a new obstacle by one more scan.
+        let guard = ApproachGuard::for_ring(
+            &config.layout,
+            config.brake_decel_mps2.min(p.limits.max_accel_mps2),
+            2.0 * p.dap_period_s,
+        );
         Ok(Supervisor {
             guard,
             dynamics: VirtualDynamics::coast(p.gains.m_s),
@@ -195,6 +218,7 @@ impl Supervisor {
             dap,
             servo,
             lease: Lease::default(),
+            sessions: HashSet::new(),
             gate: CommandGate::new(bounds),
             watchdog: Watchdog::new(config.command_timeout_s),
             applied: None,
@@ -232,20 +256,28 @@ impl Supervisor {
         if self.shutting_down {
             return Err(Reject::ShuttingDown);
         }
+        if self.sessions.len() >= MAX_SESSIONS && !self.sessions.contains(&session) {
+            return Err(Reject::Busy {
+                limit: MAX_SESSIONS as u16,
+            });
+        }
+        let name = teleop_protocol::printable_name(name);
         if role == Role::Controller {
             self.lease
-                .acquire(session, name)
+                .acquire(session, &name)
                 .map_err(|holder| Reject::LeaseHeld { holder })?;
             self.gate.reset();
             self.watchdog.trip();
             self.applied = None;
             self.counters.commands_applied = 0;
         }
+        self.sessions.insert(session);
         Ok(self.welcome(session, role))
     }
 
     /// A session ended. If it was the controller the robot stops at once.
     pub fn leave(&mut self, session: SessionId) {
+        self.sessions.remove(&session);
         if self.lease.release(session) {
             self.watchdog.trip();
             self.applied = None;
@@ -304,10 +336,27 @@ impl Supervisor {
             return Err("only the controller may change parameters".into());
         }
         let mut gains = *self.dap.gains();
+        let configured = self.config.profile.gains;
         for (name, value) in &params.gains {
             gains = gains
                 .with_named(name, *value)
                 .map_err(|e: GainChangeError| e.to_string())?;
+            if REQUIRED_GAINS.contains(&name.as_str()) && *value <= 0.0 {
+                return Err(format!(
+                    "`{name}` cannot be set to {value} remotely: it would switch avoidance off"
+                ));
+            }
+            let ceiling = GAIN_CEILING
+                * configured
+                    .named()
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map_or(1.0, |&(_, v)| v.max(1.0));
+            if *value > ceiling {
+                return Err(format!(
+                    "`{name}` = {value} is over {ceiling}, {GAIN_CEILING}× the configured value"
+                ));
+            }
         }
         let method = match &params.method {
             Some(m) => Some(avoidance::by_name(m).map_err(|e| e.to_string())?),
@@ -355,7 +404,9 @@ impl Supervisor {
     pub fn tick(&mut self, now_s: f64, sensors: &Sensors<'_>) -> Tick {
         let p = self.config.profile.clone();
         let dt = match self.last_tick_s {
-            Some(last) => (now_s - last).clamp(0.0, 5.0 * p.servo_period_s),
+            // After a stall the servo brakes for the time that passed, up
+            // to 0.1 s (the integration stays exact; the limits bound it).
+            Some(last) => (now_s - last).clamp(0.0, MAX_TICK_S.max(p.servo_period_s)),
             None => p.servo_period_s,
         };
         self.last_tick_s = Some(now_s);

@@ -68,6 +68,15 @@ pub struct ServeConfig {
     /// Top turn rate (rad/s), overriding the profile's.
     #[arg(long)]
     pub max_turn_rate: Option<f64>,
+    /// Largest change of speed per second (m/s²), overriding the profile's.
+    #[arg(long)]
+    pub max_accel: Option<f64>,
+    /// Largest change of turn rate per second (rad/s²), overriding the profile's.
+    #[arg(long)]
+    pub max_turn_accel: Option<f64>,
+    /// Top speed of either wheel (m/s), overriding the profile's.
+    #[arg(long)]
+    pub max_wheel_speed: Option<f64>,
 }
 
 /// The built-in scenario of `serve` and the demo.
@@ -176,6 +185,9 @@ impl ServeConfig {
             brake_decel: flags.brake_decel.or(self.brake_decel),
             max_speed: flags.max_speed.or(self.max_speed),
             max_turn_rate: flags.max_turn_rate.or(self.max_turn_rate),
+            max_accel: flags.max_accel.or(self.max_accel),
+            max_turn_accel: flags.max_turn_accel.or(self.max_turn_accel),
+            max_wheel_speed: flags.max_wheel_speed.or(self.max_wheel_speed),
         }
     }
 
@@ -187,8 +199,16 @@ impl ServeConfig {
         if let Some(v) = self.max_speed {
             profile.limits.max_speed_mps = v;
         }
-        if let Some(v) = self.max_turn_rate {
-            profile.limits.max_turn_rate_rps = v;
+        let l = &mut profile.limits;
+        for (slot, value) in [
+            (&mut l.max_turn_rate_rps, self.max_turn_rate),
+            (&mut l.max_accel_mps2, self.max_accel),
+            (&mut l.max_turn_accel_rps2, self.max_turn_accel),
+            (&mut l.max_wheel_speed_mps, self.max_wheel_speed),
+        ] {
+            if let Some(v) = value {
+                *slot = v;
+            }
         }
         profile
             .limits

@@ -172,6 +172,7 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
         role,
         client_name,
     } = hello;
+    let client_name = teleop_protocol::printable_name(&client_name);
     let (reply, answer) = oneshot::channel();
     shared
         .event(Inbound::Join {
