@@ -28,7 +28,7 @@ use sim_robot::geometry::Shape;
 use sim_robot::plant::{DiffDrive, PlantConfig};
 use sim_robot::sonar::{SonarConfig, SonarRing};
 use sim_robot::world::{Obstacle, World};
-use teleop_protocol::operator_to_robot::Command;
+use teleop_protocol::operator_to_robot::{Command, SetParams};
 use teleop_protocol::robot_to_operator::{Reject, Status};
 use teleop_protocol::{Role, WIRE_VERSION};
 
@@ -1153,4 +1153,57 @@ fn a_command_between_dap_cycles_reaches_the_wheels_in_the_next_servo_period() {
         before,
         next.tick.drive
     );
+}
+
+// 11. Sessions and parameters from the network ------------------------------
+
+/// A flood of sessions, a name full of terminal escapes, and gain changes
+/// that would switch avoidance off or blow it up, all from authenticated
+/// peers: refused, and the robot is still driven by its controller.
+#[test]
+fn sessions_are_capped_names_made_printable_and_remote_gains_bounded() {
+    let mut rig = Rig::free_space();
+    // Alice and Bob hold two of the places.
+    let mut open = 2;
+    for id in 100..200 {
+        match rig.sup.join(id, Role::Observer, "crowd", WIRE_VERSION) {
+            Ok(_) => open += 1,
+            Err(Reject::Busy { limit }) => {
+                assert_eq!(usize::from(limit), open);
+                break;
+            }
+            Err(other) => panic!("unexpected refusal {other:?}"),
+        }
+    }
+    assert_eq!(open, robot_daemon::core::supervisor::MAX_SESSIONS);
+    rig.sup.leave(100);
+    let evil = format!("\u{1b}]0;pwned\u{7}{}", "x".repeat(500));
+    assert!(rig.sup.join(300, Role::Controller, &evil, WIRE_VERSION).is_err());
+    rig.sup.leave(ALICE);
+    rig.sup
+        .join(300, Role::Controller, &evil, WIRE_VERSION)
+        .expect("a free place and a free lease");
+    match rig.sup.join(301, Role::Controller, "next", WIRE_VERSION) {
+        Err(Reject::LeaseHeld { holder }) => {
+            assert!(!holder.chars().any(char::is_control), "{holder:?}");
+            assert!(holder.chars().count() <= teleop_protocol::MAX_NAME_CHARS);
+        }
+        other => panic!("expected LeaseHeld, got {other:?}"),
+    }
+
+    let set = |rig: &mut Rig, name: &str, value: f64| {
+        rig.sup.set_params(
+            300,
+            &SetParams {
+                method: None,
+                gains: vec![(name.into(), value)],
+            },
+        )
+    };
+    for (name, value) in [("k_o", 0.0), ("rho_o", 0.0), ("k_o", 1e6), ("d_o", 1e9)] {
+        let e = set(&mut rig, name, value).expect_err("must be refused");
+        assert!(e.contains(name), "{e}");
+    }
+    let (_, gains) = set(&mut rig, "k_o", 30.0).expect("a reasonable change");
+    assert!(gains.contains(&("k_o".to_string(), 30.0)));
 }
