@@ -253,6 +253,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
     let link = Arc::new(Mutex::new(Link::new(welcome, options.haptics, now_s())));
 
     let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
+    // Unbounded: only the operator's own key presses and pings feed it.
     let (control_tx, control_rx) = mpsc::unbounded_channel();
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
     let listener = tokio::spawn(read_control(recv, link.clone(), clock).in_current_span());

@@ -181,6 +181,7 @@ impl ScriptInput {
 
     /// The stick at `t_s`, and whether the script is over.
     pub fn at(&self, t_s: f64) -> (Stick, bool) {
+        // `parse` refuses a script without rows.
         let last = self.rows[self.rows.len() - 1];
         if t_s >= last.t_s {
             return (Stick::default(), true);
@@ -189,6 +190,7 @@ impl ScriptInput {
         let Some(i) = i else {
             return (Stick::default(), false);
         };
+        // Row i starts at or before t_s < the last row's time: i + 1 exists.
         let (a, b) = (self.rows[i], self.rows[i + 1]);
         let k = (t_s - a.t_s) / (b.t_s - a.t_s);
         (

@@ -98,7 +98,8 @@ pub struct DriveReport {
     pub loss_up: f64,
     /// Downlink loss (fraction of feedback the robot sent that never arrived).
     pub loss_down: f64,
-    /// Time the robot's watchdog was tripped while we were connected (s).
+    /// Time the robot's watchdog was tripped while we were connected (s):
+    /// feedback saying so, and silences longer than the command timeout.
     pub watchdog_tripped_s: f64,
     /// Largest |F_b| received (N).
     pub peak_force_n: f64,
@@ -233,9 +234,11 @@ impl Link {
                 self.newest_rtt_s = Some(rtt);
             }
         }
+        // A gap longer than the robot's command timeout tripped its
+        // watchdog too, though no feedback could say so.
         if let Some((previous, at)) = &self.last
-            && previous.status.has(Status::WATCHDOG)
             && self.sent > 0
+            && (previous.status.has(Status::WATCHDOG) || now_s - at > self.welcome.periods.command_timeout_s)
         {
             self.watchdog_s += now_s - at;
         }
@@ -670,7 +673,7 @@ mod tests {
     }
 
     #[test]
-    fn watchdog_time_counts_only_intervals_that_began_tripped() {
+    fn watchdog_time_counts_tripped_intervals_and_silences_over_the_timeout() {
         let mut l = link();
         let at = |l: &mut Link, seq: u64, now_s: f64, watchdog: bool| {
             l.on_feedback(
@@ -683,25 +686,28 @@ mod tests {
         };
         // Before the first command the watchdog is tripped by design: not counted.
         at(&mut l, 1, 0.5, true);
-        at(&mut l, 2, 1.0, true);
-        assert_eq!(l.report(1.0).watchdog_tripped_s, 0.0);
-        l.command(1.0, &stick(0.5, 0.0, true));
-        // [1.0, 1.25] began tripped; [1.25, 1.5] clear; then tripped over
-        // [1.5, 1.75] and [1.75, 2.25]; [2.25, 3.0] clear: 0.25 + 0.25 + 0.5.
-        at(&mut l, 3, 1.25, false);
-        at(&mut l, 4, 1.5, true);
-        at(&mut l, 5, 1.75, true);
-        at(&mut l, 6, 2.25, false);
-        at(&mut l, 7, 3.0, false);
-        assert!(
-            close(l.report(3.0).watchdog_tripped_s, 1.0, 1e-12),
-            "{}",
-            l.report(3.0).watchdog_tripped_s
-        );
+        at(&mut l, 2, 0.55, true);
+        assert_eq!(l.report(0.55).watchdog_tripped_s, 0.0);
+        l.command(0.55, &stick(0.5, 0.0, true));
+        // Feedback every 50 ms (under the 150 ms command timeout):
+        // [0.55, 0.60] began tripped; [0.60, 0.65] clear; then tripped over
+        // [0.65, 0.70] and [0.70, 0.80]; [0.80, 0.90] clear: 0.05 + 0.05 + 0.1.
+        at(&mut l, 3, 0.60, false);
+        at(&mut l, 4, 0.65, true);
+        at(&mut l, 5, 0.70, true);
+        at(&mut l, 6, 0.80, false);
+        at(&mut l, 7, 0.90, false);
+        let tripped = l.report(0.9).watchdog_tripped_s;
+        assert!(close(tripped, 0.2, 1e-9), "{tripped}");
         // A late tripped feedback adds nothing.
-        at(&mut l, 5, 3.5, true);
-        at(&mut l, 8, 4.0, false);
-        assert!(close(l.report(4.0).watchdog_tripped_s, 1.0, 1e-12));
+        at(&mut l, 5, 0.95, true);
+        at(&mut l, 8, 1.0, false);
+        assert!(close(l.report(1.0).watchdog_tripped_s, 0.2, 1e-9));
+        // No feedback for longer than the command timeout: the robot's
+        // watchdog tripped although no feedback could say so.
+        at(&mut l, 9, 1.5, false);
+        let tripped = l.report(1.5).watchdog_tripped_s;
+        assert!(close(tripped, 0.7, 1e-9), "{tripped}");
     }
 
     #[test]
@@ -950,6 +956,8 @@ mod tests {
         assert_eq!(r.contacts, 2);
         assert_eq!(r.final_pose, Some([1.0, -0.5, 0.25]));
         assert_eq!(r.undecodable, 1);
-        assert_eq!(r.watchdog_tripped_s, 0.0);
+        // Commands a second apart: the robot's watchdog trips between any
+        // two, from the first feedback (1.015 s) to the last (10.105 s).
+        assert!(close(r.watchdog_tripped_s, 9.09, 1e-9), "{}", r.watchdog_tripped_s);
     }
 }

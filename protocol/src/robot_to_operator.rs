@@ -163,7 +163,8 @@ impl Status {
     pub const DAP_FAULT: u16 = 1 << 5;
     /// The daemon is stopping the robot to exit.
     pub const SHUTTING_DOWN: u16 = 1 << 6;
-    /// Every obstacle repulsion is zero and the base is at rest.
+    /// The wheel command is still: translation and turn rate both under
+    /// 1 mm/s and 1 mrad/s (what the base reports may lag by its own response).
     pub const STOPPED: u16 = 1 << 7;
 
     /// Whether `bit` is set.

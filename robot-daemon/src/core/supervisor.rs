@@ -17,7 +17,7 @@ use teleop_protocol::operator_to_robot::{Command, SetParams};
 use teleop_protocol::robot_to_operator::{
     CommandEcho, Counters, Feedback, LimitsInfo, Periods, Reject, SonarInfo, Status, Welcome,
 };
-use teleop_protocol::{MAX_VECTORS, Role, WIRE_VERSION, micros};
+use teleop_protocol::{MAX_RANGES, MAX_VECTORS, Role, WIRE_VERSION, micros};
 
 use std::collections::HashSet;
 
@@ -496,7 +496,7 @@ impl Supervisor {
             ranges: self
                 .scan
                 .as_ref()
-                .map(|s| s.ranges.iter().map(|&r| r as f32).collect())
+                .map(|s| s.ranges.iter().take(MAX_RANGES).map(|&r| r as f32).collect())
                 .unwrap_or_default(),
             collision_vectors: self.vectors.clone(),
             status: self.status(),
