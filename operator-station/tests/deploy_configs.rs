@@ -1,5 +1,6 @@
-//! The shipped operator configuration parses with the real structs and
-//! settles into valid settings: the example can never drift from the code.
+//! The shipped operator configuration and example stick script parse with
+//! the real code and settle into valid settings: the examples can never
+//! drift from it.
 
 use std::path::Path;
 
@@ -14,4 +15,13 @@ fn deploy_operator_toml_parses_and_settles() {
         .unwrap_or_else(|e| panic!("{e}"));
     assert!(matches!(settings.dial, Dial::Connect { ref server_name, .. } if server_name == "robot"));
     assert_eq!(settings.haptics.stale_after_s, 0.15);
+}
+
+#[test]
+fn the_shipped_example_script_parses() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/example.csv");
+    let script = operator_station::input::ScriptInput::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let (stick, done) = script.at(2.0);
+    assert!(stick.deadman && !done && stick.x_m.x == 0.5);
+    assert!(script.at(11.0).1, "the script ends after its last row");
 }
