@@ -176,6 +176,7 @@ pub struct Supervisor {
     pose: Isometry2<f64>,
     last_tick_s: Option<f64>,
     last_dap_s: Option<f64>,
+    planned_scan_s: Option<f64>,
     last_stop: Option<StopReason>,
     sonar_stale: bool,
 }
@@ -234,6 +235,7 @@ impl Supervisor {
             pose: Isometry2::identity(),
             last_tick_s: None,
             last_dap_s: None,
+            planned_scan_s: None,
             last_stop: Some(StopReason::NoController),
             sonar_stale: true,
             config,
@@ -432,10 +434,15 @@ impl Supervisor {
             // The reference collapses onto the robot.
             _ => OperatorCommand::default(),
         };
-        let dap_due = self
-            .last_dap_s
-            .is_none_or(|last| now_s - last >= p.dap_period_s - p.servo_period_s / 2.0);
+        // Every T2, on a scan the DAP has not seen: its filters and rates
+        // must see each scan once.
+        let new_scan = self.scan.as_ref().map(|s| s.taken_at_s) != self.planned_scan_s;
+        let dap_due = new_scan
+            && self
+                .last_dap_s
+                .is_none_or(|last| now_s - last >= p.dap_period_s - p.servo_period_s / 2.0);
         if dap_due && !self.sonar_stale {
+            self.planned_scan_s = self.scan.as_ref().map(|s| s.taken_at_s);
             let dap_dt = self.last_dap_s.map_or(p.dap_period_s, |last| now_s - last);
             self.last_dap_s = Some(now_s);
             self.plan(command, dap_dt);
