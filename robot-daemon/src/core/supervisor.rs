@@ -1,7 +1,8 @@
 //! The robot daemon's decisions, stepped every servo period with explicit
 //! time: who drives (the lease), which commands apply (the gate), when to
-//! stop (watchdog, deadman, e-stop, stale sonar, shutdown), the DAP every T2
-//! and the servo every T1, and what the feedback says. The loop glue around
+//! stop (watchdog, deadman, e-stop, stale sonar, shutdown), the DAP on each
+//! new scan (at most every T2) and the servo every T1, and what the feedback
+//! says. The loop glue around
 //! it reads the clock and the backend and moves bytes; nothing here does.
 //!
 //! Whatever the planner asks, the approach guard ([`super::guard`]) keeps
@@ -10,7 +11,9 @@
 //! the next valid command, and a robot stopped for stale sonar may still
 //! turn on the spot. A robot held still by the avoidance can always back
 //! off or turn away (see [`super::servo`]). Only the e-stop holds it still
-//! until a controller resets it.
+//! until a controller resets it and lets go of the deadman once.
+
+use std::collections::HashSet;
 
 use nalgebra::{Isometry2, Vector2};
 use teleop_protocol::operator_to_robot::{Command, SetParams};
@@ -18,8 +21,6 @@ use teleop_protocol::robot_to_operator::{
     CommandEcho, Counters, Feedback, LimitsInfo, Periods, Reject, SonarInfo, Status, Welcome,
 };
 use teleop_protocol::{MAX_RANGES, MAX_VECTORS, Role, WIRE_VERSION, micros};
-
-use std::collections::HashSet;
 
 use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
