@@ -56,8 +56,9 @@ pub struct SimBackend {
     touching: bool,
 }
 
-/// Longest step the plant takes at once (s): after a stall the simulated
-/// robot does not leap.
+/// Longest step the plant integrates at once (s): the time since the last
+/// call, however long after a stall, is integrated in steps no longer than
+/// this, so the arcs stay as accurate as in a steady run.
 const MAX_STEP_S: f64 = 0.05;
 
 impl SimBackend {

@@ -1202,7 +1202,7 @@ fn sessions_are_capped_names_made_printable_and_remote_gains_bounded() {
     };
     for (name, value) in [("k_o", 0.0), ("rho_o", 0.0), ("k_o", 1e6), ("d_o", 1e9)] {
         let e = set(&mut rig, name, value).expect_err("must be refused");
-        assert!(e.contains(name), "{e}");
+        assert!(e.to_string().contains(name), "{e}");
     }
     let (_, gains) = set(&mut rig, "k_o", 30.0).expect("a reasonable change");
     assert!(gains.contains(&("k_o".to_string(), 30.0)));

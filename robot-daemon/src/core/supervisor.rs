@@ -79,6 +79,33 @@ pub enum SupervisorError {
     },
 }
 
+/// A control request the supervisor refused; its text goes to the operator.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    /// Only the lease holder may do this.
+    #[error("only the controller may {0}")]
+    NotController(&'static str),
+    /// A gain name or value is not valid.
+    #[error(transparent)]
+    Gain(#[from] GainChangeError),
+    /// The method name is unknown.
+    #[error(transparent)]
+    Method(#[from] UnknownMethod),
+    /// The change would switch avoidance off.
+    #[error("`{0}` cannot be set to zero remotely: it would switch avoidance off")]
+    AvoidanceOff(String),
+    /// The value is far beyond the configured one.
+    #[error("`{name}` = {value} is over {ceiling}, {GAIN_CEILING}× the configured value")]
+    GainTooHigh {
+        /// The gain.
+        name: String,
+        /// The value asked for.
+        value: f64,
+        /// The ceiling.
+        ceiling: f64,
+    },
+}
+
 /// One scan from the sonar ring.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scan {
@@ -329,25 +356,22 @@ impl Supervisor {
         self.counters.overruns += 1;
     }
 
-    /// Changes the method or gains (controller only); the values now in use.
+    /// Changes the method or gains (controller only), all or nothing; the
+    /// values now in use.
     pub fn set_params(
         &mut self,
         session: SessionId,
         params: &SetParams,
-    ) -> Result<(String, Vec<(String, f64)>), String> {
+    ) -> Result<(String, Vec<(String, f64)>), Refusal> {
         if !self.lease.holds(session) {
-            return Err("only the controller may change parameters".into());
+            return Err(Refusal::NotController("change parameters"));
         }
         let mut gains = *self.dap.gains();
         let configured = self.config.profile.gains;
         for (name, value) in &params.gains {
-            gains = gains
-                .with_named(name, *value)
-                .map_err(|e: GainChangeError| e.to_string())?;
+            gains = gains.with_named(name, *value)?;
             if REQUIRED_GAINS.contains(&name.as_str()) && *value <= 0.0 {
-                return Err(format!(
-                    "`{name}` cannot be set to {value} remotely: it would switch avoidance off"
-                ));
+                return Err(Refusal::AvoidanceOff(name.clone()));
             }
             let ceiling = GAIN_CEILING
                 * configured
@@ -356,13 +380,15 @@ impl Supervisor {
                     .find(|(n, _)| n == name)
                     .map_or(1.0, |&(_, v)| v.max(1.0));
             if *value > ceiling {
-                return Err(format!(
-                    "`{name}` = {value} is over {ceiling}, {GAIN_CEILING}× the configured value"
-                ));
+                return Err(Refusal::GainTooHigh {
+                    name: name.clone(),
+                    value: *value,
+                    ceiling,
+                });
             }
         }
         let method = match &params.method {
-            Some(m) => Some(avoidance::by_name(m).map_err(|e| e.to_string())?),
+            Some(m) => Some(avoidance::by_name(m)?),
             None => None,
         };
         if let Some(m) = method {
@@ -381,9 +407,9 @@ impl Supervisor {
     /// the operator has released the deadman once (a command with `enable`
     /// false) and holds it again: a stick left pushed while the e-stop was
     /// on does not move the robot the moment it is reset.
-    pub fn reset_estop(&mut self, session: SessionId) -> Result<(), String> {
+    pub fn reset_estop(&mut self, session: SessionId) -> Result<(), Refusal> {
         if !self.lease.holds(session) {
-            return Err("only the controller may reset the e-stop".into());
+            return Err(Refusal::NotController("reset the e-stop"));
         }
         self.estop = false;
         self.armed = false;

@@ -329,7 +329,9 @@ fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, mes
                     tracing::info!(session = %hex(session), %method, ?gains, "parameters changed");
                     down::Control::ParamsApplied { method, gains }
                 }
-                Err(reason) => down::Control::Refused { reason },
+                Err(refusal) => down::Control::Refused {
+                    reason: refusal.to_string(),
+                },
             };
             let _ = reply.send(answer);
         }
@@ -338,7 +340,7 @@ fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, mes
             supervisor.estop();
         }
         Inbound::ResetEStop { session, reply } => {
-            let answer = supervisor.reset_estop(session).err();
+            let answer = supervisor.reset_estop(session).err().map(|r| r.to_string());
             if answer.is_none() {
                 tracing::info!(session = %hex(session), "e-stop reset");
             }
