@@ -83,7 +83,11 @@ pub fn start(
         wheel_base_m: backend.wheel_base_m(),
         layout: backend.layout(),
     })?;
-    let bind = settings.listen.unwrap_or(SocketAddr::from(([0, 0, 0, 0], 0)));
+    let bind = match (settings.listen, &settings.dial) {
+        (Some(addr), _) => addr,
+        (None, Some((dial, _))) if dial.is_ipv6() => SocketAddr::from(([0u16; 8], 0)),
+        (None, _) => SocketAddr::from(([0, 0, 0, 0], 0)),
+    };
     let endpoint = identity.endpoint(bind)?;
     let local_addr = match settings.listen {
         Some(_) => endpoint.local_addr().ok(),
