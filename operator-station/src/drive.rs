@@ -323,6 +323,10 @@ fn gpp_loop(mut g: GppLoop) {
     let mut deadline = Instant::now();
     let mut last_status = Instant::now();
     let mut stderr = std::io::stderr();
+    if g.status_line {
+        // CR LF: the keyboard source has the terminal in raw mode.
+        let _ = write!(stderr, "Input: {}\r\n", g.input.describe());
+    }
     loop {
         deadline += period;
         let now = Instant::now();
