@@ -145,17 +145,22 @@ pub struct Link {
     watchdog_s: f64,
     peak_force: f64,
     peak_torque: f64,
-    clock: Option<ClockOffset>,
+    pongs: std::collections::VecDeque<ClockOffset>,
     undecodable: u64,
 }
 
-/// The robot's clock relative to ours, from the ping with the shortest
-/// round trip (the least uncertain).
+/// The robot's clock relative to ours from one ping; the estimate in use
+/// is the one with the shortest round trip (the least uncertain) of the
+/// last [`CLOCK_WINDOW_S`], so drift and a changed path are followed.
 #[derive(Debug, Clone, Copy)]
 struct ClockOffset {
     robot_minus_operator_s: f64,
     rtt_s: f64,
+    at_s: f64,
 }
+
+/// How long a ping's clock offset is kept (s).
+pub const CLOCK_WINDOW_S: f64 = 60.0;
 
 impl Link {
     /// A session that the robot welcomed at `now_s`. Full stick asks for the
@@ -183,7 +188,7 @@ impl Link {
             watchdog_s: 0.0,
             peak_force: 0.0,
             peak_torque: 0.0,
-            clock: None,
+            pongs: std::collections::VecDeque::new(),
             undecodable: 0,
         }
     }
@@ -263,12 +268,19 @@ impl Link {
             return;
         }
         let offset = pong.robot_time_us as f64 * 1e-6 - (sent + rtt_s / 2.0);
-        if self.clock.is_none_or(|c| rtt_s <= c.rtt_s) {
-            self.clock = Some(ClockOffset {
-                robot_minus_operator_s: offset,
-                rtt_s,
-            });
+        self.pongs.push_back(ClockOffset {
+            robot_minus_operator_s: offset,
+            rtt_s,
+            at_s: now_s,
+        });
+        while self.pongs.front().is_some_and(|p| now_s - p.at_s > CLOCK_WINDOW_S) {
+            self.pongs.pop_front();
         }
+    }
+
+    /// The clock offset in use: the shortest round trip in the window.
+    fn clock(&self) -> Option<ClockOffset> {
+        self.pongs.iter().copied().min_by(|a, b| a.rtt_s.total_cmp(&b.rtt_s))
     }
 
     /// The newest feedback and when it arrived.
@@ -318,7 +330,7 @@ impl Link {
                 ..LinkStatus::default()
             };
         };
-        let command_age_ms = match (self.clock, f.echo) {
+        let command_age_ms = match (self.clock(), f.echo) {
             (Some(c), Some(echo)) if self.welcome.role == Role::Controller => {
                 let robot_now_in_ours = f.robot_time_us as f64 * 1e-6 - c.robot_minus_operator_s;
                 Some((robot_now_in_ours - echo.sent_at_us as f64 * 1e-6) * 1e3)
@@ -959,5 +971,24 @@ mod tests {
         // Commands a second apart: the robot's watchdog trips between any
         // two, from the first feedback (1.015 s) to the last (10.105 s).
         assert!(close(r.watchdog_tripped_s, 9.09, 1e-9), "{}", r.watchdog_tripped_s);
+    }
+
+    #[test]
+    fn the_clock_offset_follows_a_path_that_changed_a_minute_ago() {
+        let mut l = link();
+        let pong = |id, sent_s: f64, robot_s: f64| Pong {
+            id,
+            ping_sent_at_us: (sent_s * 1e6) as u64,
+            robot_time_us: (robot_s * 1e6) as u64,
+        };
+        // Fast at first (10 ms), offset 90 s.
+        l.on_pong(1.01, &pong(1, 1.0, 91.005));
+        // The robot moved networks: every trip is now 100 ms and its clock
+        // reads 90.5 s ahead. Within the minute the fast old ping still wins.
+        l.on_pong(30.1, &pong(2, 30.0, 120.55));
+        assert!(close(l.clock().unwrap().robot_minus_operator_s, 90.0, 1e-6));
+        // A minute later it has aged out.
+        l.on_pong(62.1, &pong(3, 62.0, 152.55));
+        assert!(close(l.clock().unwrap().robot_minus_operator_s, 90.5, 1e-6));
     }
 }
