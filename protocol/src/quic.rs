@@ -216,6 +216,17 @@ pub fn transport() -> quinn::TransportConfig {
     t
 }
 
+/// The common name of the certificate the peer presented, which the
+/// handshake verified against the CA: who this really is, whatever name its
+/// hello gives. `None` if there is none to read.
+pub fn peer_name(connection: &quinn::Connection) -> Option<String> {
+    let identity = connection.peer_identity()?;
+    let chain = identity.downcast::<Vec<CertificateDer<'static>>>().ok()?;
+    let (_, cert) = x509_parser::parse_x509_certificate(chain.first()?).ok()?;
+    let cn = cert.subject().iter_common_name().next()?.as_str().ok()?;
+    Some(crate::printable_name(cn))
+}
+
 /// A control-stream message could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum StreamError {

@@ -97,6 +97,12 @@ pub enum Reject {
     /// The daemon is shutting down.
     #[error("the robot daemon is shutting down")]
     ShuttingDown,
+    /// The peer's certificate is the robot's own, not an operator's.
+    #[error("certificate `{name}` is this robot's own; connect with an operator certificate")]
+    NotAnOperator {
+        /// The certificate's name.
+        name: String,
+    },
     /// As many sessions as the robot serves are open.
     #[error("the robot serves at most {limit} sessions at once; try again when one closes")]
     Busy {

@@ -1,7 +1,9 @@
-//! Mutual TLS end to end: the robot refuses a client with no certificate or
-//! one from another CA and never moves for it; the operator refuses a robot
-//! whose certificate another CA signed. Protects against anyone on the
-//! network driving the robot, and against an operator driving an impostor.
+//! Mutual TLS end to end: the robot refuses a client with no certificate,
+//! one from another CA, and its own certificate, and never moves for them;
+//! the operator refuses a robot whose certificate another CA signed; the
+//! lease holder is named by its certificate, not by what its hello says.
+//! Protects against anyone on the network driving the robot, an operator
+//! driving an impostor, and a peer posing as another operator.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -96,6 +98,36 @@ async fn the_operator_refuses_a_robot_signed_by_another_ca() -> anyhow::Result<(
     match result {
         Err(DriveError::Connect { why, .. }) => assert!(why.to_lowercase().contains("cert"), "{why}"),
         other => panic!("connected to an impostor: {:?}", other.err()),
+    }
+    robot.shutdown().await.expect("loop ran");
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_robots_own_certificate_cannot_drive_and_names_come_from_certificates() -> anyhow::Result<()> {
+    let pki = Pki::new()?;
+    let path = pki.scratch("open.toml");
+    std::fs::write(&path, OPEN_FLOOR)?;
+    let robot = start_robot(&pki, &settings(&path, |_| {})?)?;
+
+    let endpoint = pki.identity("robot")?.endpoint("127.0.0.1:0".parse()?)?;
+    let stolen = drive::open(&endpoint, &dial(&robot), Role::Controller, "operator").await;
+    match stolen {
+        Err(DriveError::Rejected(teleop_protocol::robot_to_operator::Reject::NotAnOperator { name })) => {
+            assert_eq!(name, "robot")
+        }
+        other => panic!("the robot's own key drove it: {:?}", other.err()),
+    }
+
+    // The lease holder is named by its certificate, whatever its hello says.
+    let endpoint = pki.identity("operator")?.endpoint("127.0.0.1:0".parse()?)?;
+    let _first = drive::open(&endpoint, &dial(&robot), Role::Controller, "the boss").await?;
+    let endpoint = pki.identity("second")?.endpoint("127.0.0.1:0".parse()?)?;
+    match drive::open(&endpoint, &dial(&robot), Role::Controller, "second").await {
+        Err(DriveError::Rejected(teleop_protocol::robot_to_operator::Reject::LeaseHeld { holder })) => {
+            assert_eq!(holder, "operator")
+        }
+        other => panic!("expected LeaseHeld, got {:?}", other.err()),
     }
     robot.shutdown().await.expect("loop ran");
     Ok(())

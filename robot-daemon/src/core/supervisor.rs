@@ -275,7 +275,8 @@ impl Supervisor {
         &self.config
     }
 
-    /// A session said hello: grants the role or says why not.
+    /// A session said hello: grants the role or says why not. `name` is
+    /// the one its certificate carries.
     pub fn join(&mut self, session: SessionId, role: Role, name: &str, version: u16) -> Result<Welcome, Reject> {
         if version != WIRE_VERSION {
             return Err(Reject::VersionMismatch {
@@ -292,6 +293,9 @@ impl Supervisor {
             });
         }
         let name = teleop_protocol::printable_name(name);
+        if name == self.config.robot_name {
+            return Err(Reject::NotAnOperator { name });
+        }
         if role == Role::Controller {
             self.lease
                 .acquire(session, &name)

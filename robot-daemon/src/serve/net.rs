@@ -173,12 +173,14 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
         client_name,
     } = hello;
     let client_name = teleop_protocol::printable_name(&client_name);
+    // Who it is, as the CA vouches: the name the lease and the logs use.
+    let certified = teleop_protocol::quic::peer_name(&connection).unwrap_or_else(|| "?".into());
     let (reply, answer) = oneshot::channel();
     shared
         .event(Inbound::Join {
             session,
             role,
-            name: client_name.clone(),
+            name: certified.clone(),
             version,
             connection: connection.clone(),
             reply,
@@ -187,7 +189,7 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
     let welcome = match answer.await {
         Ok(Ok(welcome)) => welcome,
         Ok(Err(reject)) => {
-            tracing::info!(%remote, client = %client_name, %role, %reject, "session refused");
+            tracing::info!(%remote, client = %client_name, certificate = %certified, %role, %reject, "session refused");
             refuse(&connection, Some(send), reject).await;
             return;
         }
@@ -204,7 +206,7 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
         shared.event(Inbound::Leave { session }).await;
         return;
     }
-    tracing::info!(%remote, client = %client_name, %role, "session open");
+    tracing::info!(%remote, client = %client_name, certificate = %certified, %role, "session open");
 
     let datagrams = tokio::spawn(read_datagrams(connection.clone(), shared.clone(), session, role));
     let why = control(send, recv, &shared, session).await;
