@@ -278,7 +278,7 @@ impl Supervisor {
     /// A session said hello: grants the role or says why not. `name` is
     /// the one its certificate carries.
     pub fn join(&mut self, session: SessionId, role: Role, name: &str, version: u16) -> Result<Welcome, Reject> {
-        if version != WIRE_VERSION {
+        if !teleop_protocol::compatible(version) {
             return Err(Reject::VersionMismatch {
                 robot: WIRE_VERSION,
                 operator: version,
