@@ -1207,3 +1207,16 @@ fn sessions_are_capped_names_made_printable_and_remote_gains_bounded() {
     let (_, gains) = set(&mut rig, "k_o", 30.0).expect("a reasonable change");
     assert!(gains.contains(&("k_o".to_string(), 30.0)));
 }
+
+/// A peer speaking another wire version is told which versions differ and
+/// gets no role.
+#[test]
+fn another_wire_version_is_refused_naming_both() {
+    let mut rig = Rig::free_space();
+    match rig.sup.join(400, Role::Observer, "old", WIRE_VERSION + 1) {
+        Err(Reject::VersionMismatch { robot, operator }) => {
+            assert_eq!((robot, operator), (WIRE_VERSION, WIRE_VERSION + 1))
+        }
+        other => panic!("expected VersionMismatch, got {other:?}"),
+    }
+}
