@@ -13,6 +13,7 @@
 
 pub mod certs;
 pub mod codec;
+pub mod netem;
 pub mod operator_to_robot;
 pub mod quic;
 pub mod robot_to_operator;

@@ -1,0 +1,3 @@
+//! `netem-relay`: a UDP relay that impairs each direction. (Skeleton.)
+
+fn main() {}
