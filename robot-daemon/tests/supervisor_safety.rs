@@ -68,6 +68,7 @@ fn config() -> SupervisorConfig {
         feedback_period_s: 0.02,
         wheel_base_m: PlantConfig::default().wheel_base_m,
         layout: sonar_layout(&SonarConfig::default()),
+        autonomous_avoidance: true,
     }
 }
 

@@ -99,6 +99,7 @@ pub struct Dap {
     layout: SonarLayout,
     filter: ScanFilter,
     faults: u64,
+    autonomous: bool,
 }
 
 impl Dap {
@@ -110,7 +111,21 @@ impl Dap {
             layout,
             filter: ScanFilter::default(),
             faults: 0,
+            autonomous: true,
         }
+    }
+
+    /// With `false`, the obstacle forces are still computed and fed back to
+    /// the operator (F_b) but no longer push the robot: the seed's Fig. 18
+    /// "vision + force" condition, where only the operator avoids. A research
+    /// setting, never the default.
+    pub fn set_autonomous(&mut self, autonomous: bool) {
+        self.autonomous = autonomous;
+    }
+
+    /// Whether the obstacle forces push the robot.
+    pub fn is_autonomous(&self) -> bool {
+        self.autonomous
     }
 
     /// Cycles refused since the planner was made.
@@ -192,12 +207,15 @@ impl Dap {
         let mut feedback_force = Vector2::zeros();
         for rep in &repulsions {
             feedback_force += rep.force_at(v_robot);
-            dynamics = dynamics.plus(input.pose.rotation * rep.push, rep.damping);
+            if self.autonomous {
+                dynamics = dynamics.plus(input.pose.rotation * rep.push, rep.damping);
+            }
         }
+        let pushing = if self.autonomous { feedback_force } else { Vector2::zeros() };
         DapOutput {
             reference: r,
             attraction,
-            acceleration: acceleration(&g, attraction, input.pose.rotation * feedback_force),
+            acceleration: acceleration(&g, attraction, input.pose.rotation * pushing),
             repulsions,
             feedback_force,
             dynamics,
@@ -379,5 +397,32 @@ mod tests {
         assert!((out.feedback_force - Vector2::new(-6.0, 0.0)).norm() < 1e-9);
         let world = out.dynamics.force_at(Vector2::zeros());
         assert!((world - Vector2::new(0.0, -6.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn without_autonomy_the_operator_feels_the_obstacle_but_the_robot_is_not_pushed() {
+        let gains = Gains {
+            rho_o: 1.0,
+            ..Gains::SEED_SIMULATION
+        };
+        let mut dap = Dap::new(
+            by_name("collision-vector").expect("known"),
+            gains,
+            SonarLayout::default(),
+        );
+        dap.set_autonomous(false);
+        let mut r = [10.7; 16];
+        r[0] = 0.4;
+        let out = dap.step(&DapInput {
+            pose: Isometry2::identity(),
+            velocity: Vector2::zeros(),
+            command: OperatorCommand::default(),
+            ranges: &r,
+            dt: 0.25,
+        });
+        assert!((out.feedback_force - Vector2::new(-6.0, 0.0)).norm() < 1e-9);
+        // At rest with no command: no attraction, and the obstacle adds nothing.
+        assert_eq!(out.dynamics.force_at(Vector2::zeros()), Vector2::zeros());
+        assert_eq!(out.acceleration, Vector2::zeros());
     }
 }

@@ -55,6 +55,11 @@ pub struct SupervisorConfig {
     pub wheel_base_m: f64,
     /// The sonar ring.
     pub layout: SonarLayout,
+    /// Whether the obstacles push the robot (the DAP's avoidance and the
+    /// approach guard). `false` leaves F_b for the operator and nothing
+    /// else: the seed's Fig. 18 conditions without autonomous avoidance, for
+    /// experiments only. A remote `SetParams` cannot change it.
+    pub autonomous_avoidance: bool,
 }
 
 /// The configuration cannot be run.
@@ -226,7 +231,8 @@ impl Supervisor {
                 return Err(SupervisorError::Time { name, value });
             }
         }
-        let dap = Dap::new(avoidance::by_name(&config.method)?, p.gains, config.layout);
+        let mut dap = Dap::new(avoidance::by_name(&config.method)?, p.gains, config.layout);
+        dap.set_autonomous(config.autonomous_avoidance);
         let servo = Servo::new(p.limits, p.control_offset_m, config.wheel_base_m);
         let bounds = CommandBounds {
             max_v_d: 2.0 * p.limits.max_speed_mps,
@@ -599,11 +605,12 @@ impl Supervisor {
         self.repulsion = out
             .repulsions
             .iter()
+            .filter(|_| self.config.autonomous_avoidance)
             .fold((Vector2::zeros(), 0.0), |(drive, damping), r| {
                 (drive + self.pose.rotation * r.push, damping + r.damping)
             });
         self.force = out.feedback_force;
-        if out.fault.is_none() {
+        if out.fault.is_none() && self.config.autonomous_avoidance {
             self.servo
                 .set_envelope(self.guard.envelope(&self.config.layout, &out.ranges));
         }
