@@ -8,6 +8,7 @@
 //! numbers on every run.
 
 pub mod geometry;
+pub mod human;
 pub mod operator;
 pub mod plant;
 pub mod plot;
