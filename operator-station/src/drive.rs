@@ -13,6 +13,7 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use nalgebra::Vector2;
 use teleop_protocol::codec;
 use teleop_protocol::operator_to_robot::{self as up, Hello, Ping};
 use teleop_protocol::quic::{Identity, TlsError, read_message, write_message};
@@ -22,7 +23,7 @@ use tokio::sync::mpsc;
 use tracing::Instrument;
 
 use crate::haptics::HapticSink;
-use crate::input::{Action, InputSource, Stick};
+use crate::input::{Action, InputSource, Stick, View};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
 use teleop_protocol::micros;
 
@@ -340,11 +341,19 @@ fn gpp_loop(mut g: GppLoop) {
             tracing::warn!(%reason, "link to the robot closed");
             break;
         }
-        let (pose, k_m) = {
-            let link = lock(&g.link);
-            (link.pose(), link.gpp().k_m)
+        // The motors push first; the hand (or the model of one) feels it.
+        let (torque, view) = {
+            let mut link = lock(&g.link);
+            let torque = link.torque(now_s);
+            let view = View {
+                pose: link.pose(),
+                torque: Vector2::from(torque.tau),
+                k_m: link.gpp().k_m,
+            };
+            (torque, view)
         };
-        let sample = g.input.sample(now_s, pose.as_ref(), k_m);
+        g.haptic.render(&torque);
+        let sample = g.input.sample(now_s, &view);
         let mut quit = sample.finished || g.time_limit_s.is_some_and(|limit| now_s >= limit);
         for action in &sample.actions {
             match action {
@@ -361,15 +370,14 @@ fn gpp_loop(mut g: GppLoop) {
         if quit {
             break;
         }
-        let (torque, status) = {
+        let status = {
             let mut link = lock(&g.link);
             if g.role == Role::Controller {
                 let command = link.command(now_s, &sample.stick);
                 send_command(&g.connection, command);
             }
-            (link.torque(now_s), link.status(now_s))
+            link.status(now_s)
         };
-        g.haptic.render(&torque);
         if g.status_line && last_status.elapsed() >= STATUS_PERIOD {
             last_status = Instant::now();
             let _ = write!(stderr, "\r\x1b[K{}", status_line(&status, &torque, &sample.stick));

@@ -4,8 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry2, Vector2};
+use sim_robot::human::{Camera, HumanOperator, HumanProfile};
 use sim_robot::operator::ScriptedOperator;
 use sim_robot::scenario::Scenario;
+use sim_robot::world::World;
 
 /// The stick and its buttons at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -38,20 +40,33 @@ pub struct Sample {
     pub finished: bool,
 }
 
+/// What the operator side knows when the stick is read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// The robot's newest odometry pose, from its feedback.
+    pub pose: Option<Isometry2<f64>>,
+    /// τ_b the motors push the stick with now (robot frame, stick units).
+    pub torque: Vector2<f64>,
+    /// The GPP's K_m (m/s per unit stick).
+    pub k_m: f64,
+}
+
 /// An input source, read every GPP period from the GPP thread. Must not block.
 pub trait InputSource: Send {
     /// What it is, for logs.
     fn describe(&self) -> String;
-    /// The reading at `now_s` (s since the session opened), given the
-    /// robot's newest odometry pose and the GPP's K_m (m/s per unit stick).
-    fn sample(&mut self, now_s: f64, pose: Option<&Isometry2<f64>>, k_m: f64) -> Sample;
+    /// The reading at `now_s` (s since the session opened).
+    fn sample(&mut self, now_s: f64, view: &View) -> Sample;
 }
 
 /// An `--input` value that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
     /// Not one of the known forms.
-    #[error("unknown input `{0}`: use `keyboard`, `script:FILE.csv` or `route:SCENARIO.toml`")]
+    #[error(
+        "unknown input `{0}`: use `keyboard`, `script:FILE.csv`, `route:SCENARIO.toml` or \
+         `model:careful|steady|hasty:SCENARIO.toml`"
+    )]
     Unknown(String),
     /// The script cannot be read.
     #[error("cannot read script {path}: {source}")]
@@ -74,6 +89,9 @@ pub enum InputError {
     /// The route's scenario does not load.
     #[error(transparent)]
     Scenario(#[from] sim_robot::scenario::ScenarioError),
+    /// The operator model's profile is not known.
+    #[error(transparent)]
+    Human(#[from] sim_robot::human::UnknownHuman),
     /// The keyboard needs a terminal.
     #[error(
         "keyboard input needs a terminal: {0} (without one, use --input route in the demo, script:FILE.csv or route:SCENARIO.toml)"
@@ -208,7 +226,7 @@ impl InputSource for ScriptInput {
         format!("script {}", self.name)
     }
 
-    fn sample(&mut self, now_s: f64, _pose: Option<&Isometry2<f64>>, _k_m: f64) -> Sample {
+    fn sample(&mut self, now_s: f64, _view: &View) -> Sample {
         let (stick, finished) = self.at(now_s);
         Sample {
             stick,
@@ -241,8 +259,9 @@ impl InputSource for RouteInput {
         format!("route of scenario `{}`", self.name)
     }
 
-    fn sample(&mut self, _now_s: f64, pose: Option<&Isometry2<f64>>, k_m: f64) -> Sample {
-        let Some(pose) = pose else {
+    fn sample(&mut self, _now_s: f64, view: &View) -> Sample {
+        let k_m = view.k_m;
+        let Some(pose) = &view.pose else {
             // No feedback yet: hold still with the deadman held.
             return Sample {
                 stick: Stick {
@@ -265,9 +284,78 @@ impl InputSource for RouteInput {
     }
 }
 
+/// The operator model of `sim-robot` ([`HumanOperator`]) at the stick:
+/// it sees through a camera rendered from the scenario's world at the pose
+/// of the newest feedback (so the picture is as late as the feedback, plus
+/// the profile's video latency), feels τ_b, and follows the scenario's route.
+/// The world is the simulator's ground truth and the pose the robot's
+/// odometry, so the picture drifts with the odometry, as a camera would not.
+pub struct ModelInput {
+    name: String,
+    human: HumanOperator,
+    camera: Camera,
+    world: World,
+    next_frame_s: f64,
+}
+
+impl ModelInput {
+    /// `profile` driving `scenario`'s route.
+    pub fn new(scenario: &Scenario, profile: HumanProfile) -> ModelInput {
+        let start = scenario.start_pose().translation.vector.into();
+        ModelInput {
+            name: format!("operator model `{}` on scenario `{}`", profile.name, scenario.name),
+            human: HumanOperator::new(profile, &scenario.operator, start, scenario.robot.radius_m),
+            camera: profile.camera(),
+            world: scenario.world(),
+            next_frame_s: 0.0,
+        }
+    }
+
+    /// The model.
+    pub fn human(&self) -> &HumanOperator {
+        &self.human
+    }
+}
+
+impl InputSource for ModelInput {
+    fn describe(&self) -> String {
+        self.name.clone()
+    }
+
+    fn sample(&mut self, now_s: f64, view: &View) -> Sample {
+        let profile = *self.human.profile();
+        if let Some(pose) = &view.pose
+            && now_s >= self.next_frame_s
+        {
+            let frame = self.camera.capture(&self.world, pose, now_s);
+            self.human.show(frame, now_s + profile.video_latency_s);
+            self.next_frame_s = now_s + 1.0 / profile.frame_rate_hz.max(1e-3);
+        }
+        let stick = self.human.step(now_s, view.torque, view.k_m);
+        Sample {
+            stick: Stick {
+                x_m: stick.x_m,
+                deadman: stick.deadman,
+            },
+            actions: Vec::new(),
+            finished: stick.finished,
+        }
+    }
+}
+
 /// Opens the source an `--input` value names: `keyboard`,
-/// `script:FILE.csv`, `route:SCENARIO.toml`, or `route` for `scenario`'s.
+/// `script:FILE.csv`, `route:SCENARIO.toml`, `model:PROFILE:SCENARIO.toml`,
+/// or `route` / `model:PROFILE` for `scenario`'s.
 pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSource>, InputError> {
+    if let Some(rest) = spec.strip_prefix("model:") {
+        let (profile, path) = rest.split_once(':').map_or((rest, None), |(p, f)| (p, Some(f)));
+        let profile = HumanProfile::by_name(profile)?;
+        return match (path, scenario) {
+            (Some(path), _) => Ok(Box::new(ModelInput::new(&Scenario::load(Path::new(path))?, profile))),
+            (None, Some(s)) => Ok(Box::new(ModelInput::new(s, profile))),
+            (None, None) => Err(InputError::Unknown(spec.to_owned())),
+        };
+    }
     if spec == "keyboard" {
         return Ok(Box::new(crate::keyboard::KeyboardInput::new()?));
     }

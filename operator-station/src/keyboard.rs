@@ -20,9 +20,9 @@ use std::io::IsTerminal;
 use std::time::Duration;
 
 use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
-use nalgebra::{Isometry2, Vector2};
+use nalgebra::Vector2;
 
-use crate::input::{Action, InputError, InputSource, Sample, Stick};
+use crate::input::{Action, InputError, InputSource, Sample, Stick, View};
 
 /// One key press's step of the stick.
 pub const STEP: f64 = 0.25;
@@ -146,7 +146,7 @@ impl InputSource for KeyboardInput {
         "keyboard (arrows/WASD move the stick, hold space = deadman, e = e-stop, r = reset, q = quit)".into()
     }
 
-    fn sample(&mut self, now_s: f64, _pose: Option<&Isometry2<f64>>, _k_m: f64) -> Sample {
+    fn sample(&mut self, now_s: f64, _view: &View) -> Sample {
         let mut actions = Vec::new();
         while let Ok(true) = event::poll(Duration::ZERO) {
             match event::read() {

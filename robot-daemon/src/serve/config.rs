@@ -49,6 +49,11 @@ pub struct ServeConfig {
     /// Avoidance method [default: collision-vector].
     #[arg(long)]
     pub method: Option<String>,
+    /// `false` turns autonomous avoidance off: the obstacle force still goes
+    /// to the operator but no longer pushes the robot, and the approach
+    /// guard is off. For experiments (the seed's Fig. 18) only [default: true].
+    #[arg(long)]
+    pub autonomous_avoidance: Option<bool>,
     /// No valid command for this long stops the robot (ms) [default: three
     /// GPP periods, 150 ms in the default profile].
     #[arg(long)]
@@ -143,6 +148,8 @@ pub struct ServeSettings {
     pub profile: Profile,
     /// Avoidance method.
     pub method: String,
+    /// Whether obstacles push the robot (see the flag).
+    pub autonomous_avoidance: bool,
     /// Watchdog timeout (s).
     pub command_timeout_s: f64,
     /// Sonar staleness limit (s).
@@ -179,6 +186,7 @@ impl ServeConfig {
             seed: flags.seed.or(self.seed),
             profile: flags.profile.or(self.profile),
             method: flags.method.or(self.method),
+            autonomous_avoidance: flags.autonomous_avoidance.or(self.autonomous_avoidance),
             command_timeout_ms: flags.command_timeout_ms.or(self.command_timeout_ms),
             sonar_timeout_ms: flags.sonar_timeout_ms.or(self.sonar_timeout_ms),
             feedback_hz: flags.feedback_hz.or(self.feedback_hz),
@@ -291,6 +299,7 @@ impl ServeConfig {
             backend,
             profile,
             method,
+            autonomous_avoidance: self.autonomous_avoidance.unwrap_or(true),
             command_timeout_s,
             sonar_timeout_s,
             feedback_period_s: 1.0 / feedback_hz,

@@ -82,7 +82,11 @@ pub fn start(
         feedback_period_s: settings.feedback_period_s,
         wheel_base_m: backend.wheel_base_m(),
         layout: backend.layout(),
+        autonomous_avoidance: settings.autonomous_avoidance,
     })?;
+    if !settings.autonomous_avoidance {
+        tracing::warn!("autonomous avoidance is off: obstacles are only fed back to the operator");
+    }
     let bind = match (settings.listen, &settings.dial) {
         (Some(addr), _) => addr,
         (None, Some((dial, _))) if dial.is_ipv6() => SocketAddr::from(([0u16; 8], 0)),
