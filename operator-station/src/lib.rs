@@ -7,6 +7,7 @@
 //! in-process demo ([`demo`]).
 
 pub mod config;
+pub mod delay;
 pub mod demo;
 pub mod drive;
 pub mod gpp;

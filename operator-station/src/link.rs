@@ -10,6 +10,7 @@ use teleop_protocol::operator_to_robot::Command;
 use teleop_protocol::robot_to_operator::{Feedback, Pong, Status, Welcome};
 use teleop_protocol::{Role, micros};
 
+use crate::delay::{DelayShaping, RttEstimate};
 use crate::gpp::{GppGains, setpoint};
 use crate::haptics::{Saturation, torque};
 use crate::input::Stick;
@@ -147,6 +148,8 @@ pub struct Link {
     peak_torque: f64,
     pongs: std::collections::VecDeque<ClockOffset>,
     undecodable: u64,
+    shaping: Option<DelayShaping>,
+    rtt: RttEstimate,
 }
 
 /// The robot's clock relative to ours from one ping; the estimate in use
@@ -190,6 +193,23 @@ impl Link {
             peak_torque: 0.0,
             pongs: std::collections::VecDeque::new(),
             undecodable: 0,
+            shaping: None,
+            rtt: RttEstimate::default(),
+        }
+    }
+
+    /// This link with the delay-aware remedy ([`DelayShaping`]) on.
+    pub fn with_delay_shaping(self, shaping: Option<DelayShaping>) -> Link {
+        Link { shaping, ..self }
+    }
+
+    /// The round trip the remedy works with at `now_s` (s): the smoothed
+    /// round trip, or the age of the newest feedback if that is longer.
+    pub fn effective_rtt_s(&self, now_s: f64) -> Option<f64> {
+        let age = self.last.as_ref().map(|(_, at)| now_s - at);
+        match (self.rtt.get(), age) {
+            (Some(rtt), Some(age)) => Some(rtt.max(age)),
+            (rtt, _) => rtt,
         }
     }
 
@@ -205,7 +225,14 @@ impl Link {
 
     /// The command for this GPP period (eq 1–2), numbered and stamped.
     pub fn command(&mut self, now_s: f64, stick: &Stick) -> Command {
-        let x_m = stick.x_m.map(|c| if c.is_finite() { c.clamp(-1.0, 1.0) } else { 0.0 });
+        let mut x_m = stick.x_m.map(|c| if c.is_finite() { c.clamp(-1.0, 1.0) } else { 0.0 });
+        if let (Some(shaping), Some(rtt)) = (self.shaping, self.effective_rtt_s(now_s)) {
+            let asked = self.gpp.k_m * x_m.norm();
+            let cap = shaping.speed_cap(rtt);
+            if asked > cap {
+                x_m *= cap / asked;
+            }
+        }
         let s = setpoint(&self.gpp, x_m);
         self.seq += 1;
         self.sent += 1;
@@ -237,6 +264,7 @@ impl Link {
             if rtt.is_finite() && rtt >= 0.0 {
                 let _ = self.rtt_us.record((rtt * 1e6).max(1.0) as u64);
                 self.newest_rtt_s = Some(rtt);
+                self.rtt.sample(rtt);
             }
         }
         // A gap longer than the robot's command timeout tripped its
@@ -308,8 +336,12 @@ impl Link {
             (1.0 - (age - h.stale_after_s) / h.fade_s.max(1e-9)).clamp(0.0, 1.0)
         };
         let f = Vector2::from(feedback.force);
-        let raw = h.k_b * f;
-        let tau = torque(f, h.k_b, h.x_max, h.saturation) * fade;
+        let k_b = match (self.shaping, self.rtt.get()) {
+            (Some(shaping), Some(rtt)) => h.k_b * shaping.force_scale(rtt),
+            _ => h.k_b,
+        };
+        let raw = k_b * f;
+        let tau = torque(f, k_b, h.x_max, h.saturation) * fade;
         self.peak_torque = self.peak_torque.max(tau.norm());
         let saturated = match h.saturation {
             Saturation::PerAxis => raw.iter().any(|c| c.abs() > h.x_max),
@@ -990,5 +1022,56 @@ mod tests {
         // A minute later it has aged out.
         l.on_pong(62.1, &pong(3, 62.0, 152.55));
         assert!(close(l.clock().unwrap().robot_minus_operator_s, 90.5, 1e-6));
+    }
+
+    #[test]
+    fn delay_shaping_caps_speed_and_softens_force_only_on_a_slow_link() {
+        let shaped = |rtt_s: f64| {
+            let mut l = link().with_delay_shaping(Some(DelayShaping::default()));
+            let c = l.command(0.0, &stick(1.0, 0.0, true));
+            let arrive = rtt_s;
+            l.on_feedback(
+                arrive,
+                Feedback {
+                    echo: echo(c.seq, c.sent_at_us, 0),
+                    ..with_force(1, [-20.0, 0.0])
+                },
+            );
+            let next = l.command(arrive, &stick(1.0, 0.0, true));
+            (next.v_d[0], l.torque(arrive).tau[0])
+        };
+        // 20 ms: as without the remedy (full stick = 1.2 m/s, K_b·F_b = −1).
+        let (v, tau) = shaped(0.02);
+        assert!(close(v, 1.2, 1e-9) && close(tau, -1.0, 1e-9), "{v} {tau}");
+        // 400 ms: 0.1 m per round trip = 0.25 m/s, K_b × 0.15/0.4.
+        let (v, tau) = shaped(0.4);
+        assert!(close(v, 0.25, 1e-9), "{v}");
+        assert!(close(tau, -0.375, 1e-9), "{tau}");
+        // Off: untouched at 400 ms.
+        let mut l = link();
+        let c = l.command(0.0, &stick(1.0, 0.0, true));
+        l.on_feedback(
+            0.4,
+            Feedback {
+                echo: echo(c.seq, c.sent_at_us, 0),
+                ..feedback(1)
+            },
+        );
+        assert!(close(l.command(0.4, &stick(1.0, 0.0, true)).v_d[0], 1.2, 1e-9));
+    }
+
+    #[test]
+    fn a_silent_link_counts_as_a_long_round_trip() {
+        let mut l = link().with_delay_shaping(Some(DelayShaping::default()));
+        let c = l.command(0.0, &stick(1.0, 0.0, true));
+        l.on_feedback(
+            0.02,
+            Feedback {
+                echo: echo(c.seq, c.sent_at_us, 0),
+                ..feedback(1)
+            },
+        );
+        // Nothing for a second: 0.1 m/s.
+        assert!(close(l.command(1.02, &stick(1.0, 0.0, true)).v_d[0], 0.1, 1e-9));
     }
 }

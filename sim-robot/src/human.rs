@@ -387,7 +387,10 @@ mod tests {
     fn the_hand_gives_way_to_the_torque_at_once() {
         let profile = HumanProfile::careful();
         let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25);
-        h.show(profile.camera().capture(&World::default(), &Isometry2::identity(), 0.0), 0.0);
+        h.show(
+            profile.camera().capture(&World::default(), &Isometry2::identity(), 0.0),
+            0.0,
+        );
         h.step(0.0, Vector2::zeros(), 1.2);
         let free = h.step(1.0, Vector2::zeros(), 1.2);
         let pushed = h.step(1.0, Vector2::new(-0.5, 0.0), 1.2);

@@ -211,7 +211,11 @@ impl Dap {
                 dynamics = dynamics.plus(input.pose.rotation * rep.push, rep.damping);
             }
         }
-        let pushing = if self.autonomous { feedback_force } else { Vector2::zeros() };
+        let pushing = if self.autonomous {
+            feedback_force
+        } else {
+            Vector2::zeros()
+        };
         DapOutput {
             reference: r,
             attraction,
