@@ -26,6 +26,7 @@ use serde::de::DeserializeOwned;
 
 use crate::certs;
 use crate::codec::{self, DecodeError, EncodeError};
+use crate::netem::{ImpairedSocket, ImpairmentHandle, LinkImpairment};
 
 /// Keep-alive interval.
 pub const KEEP_ALIVE: Duration = Duration::from_millis(250);
@@ -186,6 +187,34 @@ impl Identity {
         .map_err(|source| TlsError::Bind { addr: bind, source })?;
         endpoint.set_default_client_config(self.client_config()?);
         Ok(endpoint)
+    }
+
+    /// [`Identity::endpoint`] with its datagrams passed through
+    /// `impairment` ([`ImpairedSocket`]), and a handle on the impairment's
+    /// counts. With no impairment either way it is the plain endpoint and
+    /// the handle is `None`: nothing is copied, no task runs. Call inside
+    /// tokio.
+    pub fn endpoint_impaired(
+        &self,
+        bind: SocketAddr,
+        impairment: &LinkImpairment,
+    ) -> Result<(quinn::Endpoint, Option<ImpairmentHandle>), TlsError> {
+        if impairment.is_none() {
+            return Ok((self.endpoint(bind)?, None));
+        }
+        let bind_error = |source| TlsError::Bind { addr: bind, source };
+        let socket = std::net::UdpSocket::bind(bind).map_err(bind_error)?;
+        let (socket, handle) = ImpairedSocket::new(socket, impairment).map_err(bind_error)?;
+        let mut endpoint = quinn::Endpoint::new_with_abstract_socket(
+            quinn::EndpointConfig::default(),
+            Some(self.server_config()?),
+            socket,
+            // The impaired socket's timers are tokio's.
+            Arc::new(quinn::TokioRuntime),
+        )
+        .map_err(bind_error)?;
+        endpoint.set_default_client_config(self.client_config()?);
+        Ok((endpoint, Some(handle)))
     }
 }
 

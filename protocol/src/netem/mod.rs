@@ -21,5 +21,6 @@ mod spec;
 mod trace;
 
 pub use model::{Netem, Payload, Stats, Verdict};
+pub use socket::{ImpairedSocket, ImpairmentHandle, ImpairmentStats, LinkImpairment};
 pub use spec::{NetemSpec, ParseError};
 pub use trace::{Trace, TraceError};
