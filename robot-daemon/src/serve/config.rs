@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use sim_robot::scenario::{Scenario, ScenarioError};
+use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
 use crate::core::avoidance;
 use crate::core::profile::Profile;
@@ -82,7 +83,21 @@ pub struct ServeConfig {
     /// Top speed of either wheel (m/s), overriding the profile's.
     #[arg(long)]
     pub max_wheel_speed: Option<f64>,
+    /// Impair what arrives from operators (operator → robot) in this
+    /// process, beneath QUIC: a netem spec such as `delay 40ms 5ms loss 1%`.
+    /// For tests and experiments; off by default.
+    #[arg(long, value_name = "SPEC")]
+    pub netem_up: Option<String>,
+    /// Impair what this robot sends (robot → operator), as `netem_up`.
+    #[arg(long, value_name = "SPEC")]
+    pub netem_down: Option<String>,
+    /// Seed of the impairment's randomness [default: 1].
+    #[arg(long)]
+    pub netem_seed: Option<u64>,
 }
+
+/// The impairment's seed when none is given: runs are reproducible.
+pub const DEFAULT_NETEM_SEED: u64 = 1;
 
 /// The built-in scenario of `serve` and the demo.
 pub const BUILTIN_SCENARIO: &str = include_str!("../../../sim-robot/scenarios/cluttered-room.toml");
@@ -158,6 +173,8 @@ pub struct ServeSettings {
     pub feedback_period_s: f64,
     /// Safety-stop deceleration (m/s²).
     pub brake_decel_mps2: f64,
+    /// The link impairment beneath QUIC, from this side (none by default).
+    pub impairment: LinkImpairment,
 }
 
 impl ServeConfig {
@@ -196,6 +213,9 @@ impl ServeConfig {
             max_accel: flags.max_accel.or(self.max_accel),
             max_turn_accel: flags.max_turn_accel.or(self.max_turn_accel),
             max_wheel_speed: flags.max_wheel_speed.or(self.max_wheel_speed),
+            netem_up: flags.netem_up.or(self.netem_up),
+            netem_down: flags.netem_down.or(self.netem_down),
+            netem_seed: flags.netem_seed.or(self.netem_seed),
         }
     }
 
@@ -283,6 +303,16 @@ impl ServeConfig {
                 ));
             }
         };
+        let netem = |field, text: &Option<String>| match text {
+            None => Ok(NetemSpec::none()),
+            Some(text) => NetemSpec::load(text)
+                .map_err(|e| invalid(field, format!("{e} (a netem spec, e.g. \"delay 40ms 5ms loss 1%\")"))),
+        };
+        let impairment = LinkImpairment::robot(
+            netem("netem_up", &self.netem_up)?,
+            netem("netem_down", &self.netem_down)?,
+            self.netem_seed.unwrap_or(DEFAULT_NETEM_SEED),
+        );
         let dial = self
             .dial
             .map(|addr| (addr, self.dial_name.unwrap_or_else(|| "operator".into())));
@@ -304,6 +334,7 @@ impl ServeConfig {
             sonar_timeout_s,
             feedback_period_s: 1.0 / feedback_hz,
             brake_decel_mps2,
+            impairment,
         })
     }
 }
@@ -344,5 +375,19 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("max_speed_mps"), "{e}");
+    }
+
+    #[test]
+    fn the_robot_sends_down_and_receives_up_and_no_impairment_is_the_default() {
+        assert!(ServeConfig::default().settle().unwrap().impairment.is_none());
+        let file: ServeConfig = toml::from_str("netem_up = \"delay 10ms\"\nnetem_seed = 9\n").unwrap();
+        let flags = ServeConfig {
+            netem_down: Some("delay 30ms".into()),
+            ..Default::default()
+        };
+        let i = file.overridden_by(flags).settle().unwrap().impairment;
+        assert_eq!(i.ingress, "delay 10ms".parse().unwrap());
+        assert_eq!(i.egress, "delay 30ms".parse().unwrap());
+        assert_eq!(i.seed, 9);
     }
 }

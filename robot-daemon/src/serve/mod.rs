@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
 use std::time::Duration;
 
+use teleop_protocol::netem::{ImpairmentHandle, NetemSpec};
 use teleop_protocol::quic::{Identity, TlsError};
 use tokio::sync::watch;
 
@@ -50,6 +51,9 @@ pub struct RobotHandle {
     pub telemetry: watch::Receiver<Telemetry>,
     /// Counts of refused handshakes and inbox overflows.
     pub net: Arc<NetCounters>,
+    /// The link impairment's counts, when `--netem-up`/`--netem-down`
+    /// impair this robot's link.
+    pub impairment: Option<ImpairmentHandle>,
     endpoint: quinn::Endpoint,
     events: tokio::sync::mpsc::Sender<Inbound>,
     control: std::thread::JoinHandle<LoopReport>,
@@ -92,7 +96,16 @@ pub fn start(
         (None, Some((dial, _))) if dial.is_ipv6() => SocketAddr::from(([0u16; 8], 0)),
         (None, _) => SocketAddr::from(([0, 0, 0, 0], 0)),
     };
-    let endpoint = identity.endpoint(bind)?;
+    let (endpoint, impairment) = identity.endpoint_impaired(bind, &settings.impairment)?;
+    if impairment.is_some() {
+        let spec = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
+        tracing::warn!(
+            up = %spec(&settings.impairment.ingress),
+            down = %spec(&settings.impairment.egress),
+            seed = settings.impairment.seed,
+            "the link is impaired in this process (--netem-up/--netem-down)"
+        );
+    }
     let local_addr = match settings.listen {
         Some(_) => endpoint.local_addr().ok(),
         None => None,
@@ -130,6 +143,7 @@ pub fn start(
         local_addr,
         telemetry,
         net,
+        impairment,
         endpoint,
         events,
         control,
@@ -192,6 +206,11 @@ impl RobotHandle {
         tokio::time::sleep(Duration::from_millis(50)).await;
         self.endpoint.close(0u32.into(), b"robot daemon shutting down");
         let _ = tokio::time::timeout(CLOSE_GRACE, self.endpoint.wait_idle()).await;
+        if let Some(impairment) = &self.impairment {
+            // Egress is down, ingress up, on the robot.
+            let s = impairment.stats();
+            tracing::info!(stats = %s, "link impairment (egress = down, ingress = up)");
+        }
         report
     }
 }
