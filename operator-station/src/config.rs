@@ -5,6 +5,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
 use crate::drive::Dial;
 use crate::haptics::Saturation;
@@ -50,7 +51,21 @@ pub struct DriveConfig {
     /// The fade's length (ms) [default: 250].
     #[arg(long)]
     pub fade_ms: Option<u64>,
+    /// Impair what this station sends (operator → robot) in this process,
+    /// beneath QUIC: a netem spec such as `delay 40ms 5ms loss 1%`. For
+    /// tests and experiments; off by default.
+    #[arg(long, value_name = "SPEC")]
+    pub netem_up: Option<String>,
+    /// Impair what reaches this station (robot → operator); the same syntax as `--netem-up`.
+    #[arg(long, value_name = "SPEC")]
+    pub netem_down: Option<String>,
+    /// Seed of the impairment's randomness [default: 1].
+    #[arg(long)]
+    pub netem_seed: Option<u64>,
 }
+
+/// The impairment's seed when none is given: runs are reproducible.
+pub const DEFAULT_NETEM_SEED: u64 = 1;
 
 /// A configuration that cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -98,6 +113,8 @@ pub struct DriveSettings {
     pub time_limit_s: Option<f64>,
     /// Force rendering.
     pub haptics: HapticConfig,
+    /// The link impairment beneath QUIC, from this side (none by default).
+    pub impairment: LinkImpairment,
 }
 
 impl DriveConfig {
@@ -128,6 +145,9 @@ impl DriveConfig {
             saturation: flags.saturation.or(self.saturation),
             stale_after_ms: flags.stale_after_ms.or(self.stale_after_ms),
             fade_ms: flags.fade_ms.or(self.fade_ms),
+            netem_up: flags.netem_up.or(self.netem_up),
+            netem_down: flags.netem_down.or(self.netem_down),
+            netem_seed: flags.netem_seed.or(self.netem_seed),
         }
     }
 
@@ -166,6 +186,18 @@ impl DriveConfig {
         {
             return Err(invalid("time_limit_s", "must be a positive number of seconds"));
         }
+        let netem = |field, text: &Option<String>| match text {
+            None => Ok(NetemSpec::none()),
+            Some(text) => NetemSpec::load(text).map_err(|e| DriveConfigError::Invalid {
+                field,
+                why: format!("{e} (a netem spec, e.g. \"delay 40ms 5ms loss 1%\")"),
+            }),
+        };
+        let impairment = LinkImpairment::operator(
+            netem("netem_up", &self.netem_up)?,
+            netem("netem_down", &self.netem_down)?,
+            self.netem_seed.unwrap_or(DEFAULT_NETEM_SEED),
+        );
         let ms = |v: Option<u64>, default: f64| v.map_or(default, |ms| ms as f64 / 1000.0);
         Ok(DriveSettings {
             dial,
@@ -181,6 +213,7 @@ impl DriveConfig {
                 fade_s: ms(self.fade_ms, defaults.fade_s),
                 ..defaults
             },
+            impairment,
         })
     }
 }
@@ -212,5 +245,22 @@ mod tests {
         .to_string();
         assert!(e.contains("saturation"), "{e}");
         assert!(toml::from_str::<DriveConfig>("conect = \"1.2.3.4:5\"").is_err());
+    }
+
+    #[test]
+    fn the_operator_sends_up_and_receives_down_and_no_impairment_is_the_default() {
+        let file: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\nnetem_up = \"delay 10ms\"\n").unwrap();
+        assert!(file.clone().settle().unwrap().impairment.ingress.is_none());
+        let flags = DriveConfig {
+            netem_down: Some("delay 30ms".into()),
+            netem_seed: Some(4),
+            ..DriveConfig::default()
+        };
+        let i = file.overridden_by(flags).settle().unwrap().impairment;
+        assert_eq!(i.egress, "delay 10ms".parse().unwrap());
+        assert_eq!(i.ingress, "delay 30ms".parse().unwrap());
+        assert_eq!(i.seed, 4);
+        let plain: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\n").unwrap();
+        assert!(plain.settle().unwrap().impairment.is_none());
     }
 }

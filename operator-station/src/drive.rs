@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector2;
 use teleop_protocol::codec;
+use teleop_protocol::netem::{ImpairmentHandle, LinkImpairment};
 use teleop_protocol::operator_to_robot::{self as up, Hello, Ping};
 use teleop_protocol::quic::{Identity, TlsError, read_message, write_message};
 use teleop_protocol::robot_to_operator::{self as down, Reject, Status, Welcome};
@@ -215,16 +216,30 @@ fn describe(dial: &Dial) -> String {
 
 /// Runs a whole session and returns its report.
 pub async fn drive(options: DriveOptions) -> Result<DriveReport, DriveError> {
+    drive_impaired(options, &LinkImpairment::none()).await.0
+}
+
+/// [`drive`] over a link impaired beneath QUIC as `impairment` says
+/// (`--netem-up`/`--netem-down`), with a handle on the impairment's counts
+/// (`None` when nothing is impaired) that stays readable whatever the
+/// session's result.
+pub async fn drive_impaired(
+    options: DriveOptions,
+    impairment: &LinkImpairment,
+) -> (Result<DriveReport, DriveError>, Option<ImpairmentHandle>) {
     let bind = match &options.dial {
         Dial::Listen { addr } => *addr,
         Dial::Connect { addr, .. } if addr.is_ipv6() => SocketAddr::from(([0u16; 8], 0)),
         Dial::Connect { .. } => SocketAddr::from(([0, 0, 0, 0], 0)),
     };
-    let endpoint = options.identity.endpoint(bind)?;
+    let (endpoint, handle) = match options.identity.endpoint_impaired(bind, impairment) {
+        Ok(made) => made,
+        Err(e) => return (Err(e.into()), None),
+    };
     let report = drive_on(&endpoint, options).await;
     endpoint.close(0u32.into(), b"operator done");
     let _ = tokio::time::timeout(Duration::from_millis(500), endpoint.wait_idle()).await;
-    report
+    (report, handle)
 }
 
 /// Runs a whole session on an endpoint the caller made (e.g. one already

@@ -7,11 +7,12 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use operator_station::config::DriveConfig;
 use operator_station::demo::{self, DemoOptions};
-use operator_station::drive::{DriveOptions, drive};
+use operator_station::drive::{DriveOptions, drive_impaired};
 use operator_station::haptics::TerminalIndicator;
 use operator_station::input;
 use robot_daemon::serve::config::ServeConfig;
 use teleop_protocol::Role;
+use teleop_protocol::netem::NetemSpec;
 use teleop_protocol::quic::Identity;
 
 #[derive(Parser)]
@@ -30,7 +31,7 @@ enum Command {
     /// Drive a simulated robot in this process over loopback QUIC: the main job, nothing to set up.
     Demo(DemoArgs),
     /// Drive (or observe) a robot daemon over QUIC.
-    Drive(DriveArgs),
+    Drive(Box<DriveArgs>),
 }
 
 #[derive(clap::Args)]
@@ -95,7 +96,7 @@ fn main() -> ExitCode {
     let result = runtime.block_on(async {
         match cli.command {
             Command::Demo(args) => demo_command(args).await,
-            Command::Drive(args) => drive_command(args).await,
+            Command::Drive(args) => drive_command(*args).await,
         }
     });
     match result {
@@ -157,19 +158,41 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
         Role::Controller
     };
     let source = input::open(&settings.input, None)?;
-    let report = drive(DriveOptions {
-        dial: settings.dial,
-        identity,
-        client_name: settings.name.clone(),
-        role,
-        input: source,
-        haptic: Box::new(TerminalIndicator::default()),
-        haptics: settings.haptics,
-        status_line: !args.quiet,
-        time_limit_s: settings.time_limit_s,
-    })
-    .await?;
-    let json = serde_json::to_string_pretty(&report)?;
+    let impairment = &settings.impairment;
+    if !impairment.is_none() {
+        let spec = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
+        tracing::warn!(
+            up = %spec(&impairment.egress),
+            down = %spec(&impairment.ingress),
+            seed = impairment.seed,
+            "the link is impaired in this process (--netem-up/--netem-down)"
+        );
+    }
+    let (report, handle) = drive_impaired(
+        DriveOptions {
+            dial: settings.dial,
+            identity,
+            client_name: settings.name.clone(),
+            role,
+            input: source,
+            haptic: Box::new(TerminalIndicator::default()),
+            haptics: settings.haptics,
+            status_line: !args.quiet,
+            time_limit_s: settings.time_limit_s,
+        },
+        impairment,
+    )
+    .await;
+    let stats = handle.map(|h| h.stats());
+    if let Some(s) = &stats {
+        // Egress is up, ingress down, on the operator station.
+        tracing::warn!(stats = %s, "link impairment (egress = up, ingress = down)");
+    }
+    let mut json = serde_json::to_value(report?)?;
+    if let (Some(s), Some(fields)) = (stats, json.as_object_mut()) {
+        fields.insert("impairment".into(), serde_json::to_value(s)?);
+    }
+    let json = serde_json::to_string_pretty(&json)?;
     match &args.report {
         Some(path) => {
             std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?

@@ -17,6 +17,22 @@ fn deploy_operator_toml_parses_and_settles() {
     assert_eq!(settings.haptics.stale_after_s, 0.15);
 }
 
+/// The commented-out impairment example is valid too, once uncommented.
+#[test]
+fn deploy_operator_toml_netem_example_parses_when_uncommented() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let uncommented: String = text
+        .lines()
+        .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("netem_")).unwrap_or(l))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    assert!(config.netem_up.is_some() && config.netem_down.is_some() && config.netem_seed.is_some());
+    let settings = config.settle().unwrap_or_else(|e| panic!("{e}"));
+    assert!(!settings.impairment.is_none());
+}
+
 #[test]
 fn the_shipped_example_script_parses() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/example.csv");

@@ -88,7 +88,7 @@ pub struct ServeConfig {
     /// For tests and experiments; off by default.
     #[arg(long, value_name = "SPEC")]
     pub netem_up: Option<String>,
-    /// Impair what this robot sends (robot → operator), as `netem_up`.
+    /// Impair what this robot sends (robot → operator); the same syntax as `--netem-up`.
     #[arg(long, value_name = "SPEC")]
     pub netem_down: Option<String>,
     /// Seed of the impairment's randomness [default: 1].
