@@ -6,6 +6,8 @@
 //!   size limits and typed errors.
 //! - [`quic`]: endpoint builders (quinn + rustls, mutual TLS) and stream
 //!   framing; [`certs`]: a project CA and its certificates (rcgen).
+//! - [`netem`]: network impairment as a pure model, and beneath quinn;
+//!   [`relay`]: the core of the `netem-relay` UDP relay.
 //!
 //! Commands and feedback travel as unreliable QUIC datagrams (newest wins, no
 //! head-of-line blocking); everything else on one reliable bidirectional
@@ -16,6 +18,7 @@ pub mod codec;
 pub mod netem;
 pub mod operator_to_robot;
 pub mod quic;
+pub mod relay;
 pub mod robot_to_operator;
 
 /// The version of the messages in this crate. Carried in the ALPN and in

@@ -1,0 +1,410 @@
+//! The core of `netem-relay`: a UDP relay for QUIC that impairs each
+//! direction, as a pure state machine on explicit time.
+//!
+//! Every client address gets its own mapping, as a NAT would give it its
+//! own upstream port: a [`Netem`] for client → upstream (`up`) and one for
+//! upstream → client (`down`), seeded from the relay's seed and the
+//! mapping's index, so a run with the same seed and the same arrival order
+//! impairs the same packets. A mapping no client packet has refreshed for
+//! [`RelayConfig::idle_timeout_s`] expires. The sockets, the clock and the
+//! timers are [`udp`]'s.
+//!
+//! ```
+//! use teleop_protocol::relay::{Arrival, Delivery, Relay, RelayConfig};
+//! let mut relay = Relay::new(RelayConfig::default());
+//! let client = "192.0.2.1:5000".parse().unwrap();
+//! assert_eq!(relay.from_client(0.0, client, vec![1, 2, 3]), Arrival::New { index: 0 });
+//! let mut out = Vec::new();
+//! relay.deliver(0.0, &mut out);
+//! assert_eq!(out, vec![Delivery::ToUpstream { client, bytes: vec![1, 2, 3] }]);
+//! ```
+
+pub mod udp;
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+
+use serde::Serialize;
+
+use crate::netem::socket::derive_seed;
+use crate::netem::{Netem, NetemSpec, Stats};
+
+/// What the relay does to each direction, and its table's limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RelayConfig {
+    /// Client → upstream (operator → robot when operators dial through it).
+    pub up: NetemSpec,
+    /// Upstream → client.
+    pub down: NetemSpec,
+    /// Seeds every mapping's models.
+    pub seed: u64,
+    /// A mapping without a client packet for this long expires (s).
+    pub idle_timeout_s: f64,
+    /// Most mappings held at once; packets from further clients are
+    /// refused, so spoofed source addresses cannot exhaust the sockets.
+    pub max_mappings: usize,
+}
+
+impl Default for RelayConfig {
+    /// No impairment, 30 s idle timeout (QUIC's keep-alives, every 250 ms
+    /// here, keep a live session's mapping open), 1024 mappings.
+    fn default() -> RelayConfig {
+        RelayConfig {
+            up: NetemSpec::none(),
+            down: NetemSpec::none(),
+            seed: 1,
+            idle_timeout_s: 30.0,
+            max_mappings: 1024,
+        }
+    }
+}
+
+/// What became of a client's packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Arrival {
+    /// A new mapping was made for it: the glue opens its upstream socket.
+    New {
+        /// The mapping's index, from 0 in order of creation.
+        index: u64,
+    },
+    /// It joined its client's mapping.
+    Known {
+        /// The mapping's index.
+        index: u64,
+    },
+    /// The table is full: dropped.
+    Refused,
+}
+
+/// A packet the models released.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Delivery {
+    /// Send to the upstream from `client`'s mapping's socket.
+    ToUpstream {
+        /// Whose mapping.
+        client: SocketAddr,
+        /// The datagram.
+        bytes: Vec<u8>,
+    },
+    /// Send to `client` from the listening socket.
+    ToClient {
+        /// Where to.
+        client: SocketAddr,
+        /// The datagram.
+        bytes: Vec<u8>,
+    },
+}
+
+/// Counts since the relay started, each direction summed over mappings.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RelayReport {
+    /// Client → upstream.
+    pub up: Stats,
+    /// Upstream → client.
+    pub down: Stats,
+    /// Mappings made.
+    pub mappings_opened: u64,
+    /// Mappings expired.
+    pub mappings_expired: u64,
+    /// Client packets refused because the table was full.
+    pub refused: u64,
+    /// Upstream packets for a mapping that no longer exists.
+    pub orphaned: u64,
+    /// Every mapping, open or expired, in order of creation.
+    pub mappings: Vec<MappingReport>,
+}
+
+/// One mapping's counts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MappingReport {
+    /// Its index.
+    pub index: u64,
+    /// The client's address.
+    pub client: SocketAddr,
+    /// Client → upstream.
+    pub up: Stats,
+    /// Upstream → client.
+    pub down: Stats,
+    /// Whether it is still open.
+    pub open: bool,
+}
+
+/// The relay's table: one pair of models per client.
+#[derive(Debug)]
+pub struct Relay {
+    config: RelayConfig,
+    mappings: HashMap<SocketAddr, Mapping>,
+    next_index: u64,
+    expired: Vec<MappingReport>,
+    refused: u64,
+    orphaned: u64,
+}
+
+#[derive(Debug)]
+struct Mapping {
+    index: u64,
+    up: Netem<Vec<u8>>,
+    down: Netem<Vec<u8>>,
+    last_seen_s: f64,
+}
+
+/// Seed streams of a mapping's two directions.
+const UP_STREAM: u64 = 0;
+const DOWN_STREAM: u64 = 1;
+
+impl Relay {
+    /// An empty table.
+    pub fn new(config: RelayConfig) -> Relay {
+        Relay {
+            config,
+            mappings: HashMap::new(),
+            next_index: 0,
+            expired: Vec::new(),
+            refused: 0,
+            orphaned: 0,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RelayConfig {
+        &self.config
+    }
+
+    /// A packet from `client` at `now_s`: into its mapping's `up` model,
+    /// making the mapping if it is new.
+    pub fn from_client(&mut self, now_s: f64, client: SocketAddr, bytes: Vec<u8>) -> Arrival {
+        let arrival = match self.mappings.get(&client) {
+            Some(m) => Arrival::Known { index: m.index },
+            None if self.mappings.len() >= self.config.max_mappings => {
+                self.refused += 1;
+                return Arrival::Refused;
+            }
+            None => {
+                let index = self.next_index;
+                self.next_index += 1;
+                let seed = derive_seed(self.config.seed, index);
+                self.mappings.insert(
+                    client,
+                    Mapping {
+                        index,
+                        up: Netem::new(&self.config.up, derive_seed(seed, UP_STREAM)),
+                        down: Netem::new(&self.config.down, derive_seed(seed, DOWN_STREAM)),
+                        last_seen_s: now_s,
+                    },
+                );
+                Arrival::New { index }
+            }
+        };
+        if let Some(m) = self.mappings.get_mut(&client) {
+            m.last_seen_s = now_s;
+            m.up.enqueue(now_s, bytes);
+        }
+        arrival
+    }
+
+    /// A packet from the upstream to `client`'s mapping at `now_s`: into its
+    /// `down` model. `false` (and counted) if the mapping is gone. Only
+    /// client packets keep a mapping alive, as in most NATs.
+    pub fn from_upstream(&mut self, now_s: f64, client: SocketAddr, bytes: Vec<u8>) -> bool {
+        match self.mappings.get_mut(&client) {
+            Some(m) => {
+                m.down.enqueue(now_s, bytes);
+                true
+            }
+            None => {
+                self.orphaned += 1;
+                false
+            }
+        }
+    }
+
+    /// Appends every packet due at `now_s` to `out`.
+    pub fn deliver(&mut self, now_s: f64, out: &mut Vec<Delivery>) {
+        for (client, m) in &mut self.mappings {
+            while let Some(bytes) = m.up.dequeue(now_s) {
+                out.push(Delivery::ToUpstream { client: *client, bytes });
+            }
+            while let Some(bytes) = m.down.dequeue(now_s) {
+                out.push(Delivery::ToClient { client: *client, bytes });
+            }
+        }
+    }
+
+    /// When the next packet is due (s), if any is held.
+    pub fn next_due_s(&self) -> Option<f64> {
+        self.mappings
+            .values()
+            .flat_map(|m| [m.up.next_due_s(), m.down.next_due_s()])
+            .flatten()
+            .reduce(f64::min)
+    }
+
+    /// Removes the mappings idle at `now_s` and returns their clients (the
+    /// glue closes their sockets). Packets they still held are dropped.
+    pub fn expire(&mut self, now_s: f64) -> Vec<SocketAddr> {
+        let timeout = self.config.idle_timeout_s;
+        let idle: Vec<SocketAddr> = self
+            .mappings
+            .iter()
+            .filter(|(_, m)| now_s - m.last_seen_s >= timeout)
+            .map(|(c, _)| *c)
+            .collect();
+        for client in &idle {
+            if let Some(m) = self.mappings.remove(client) {
+                self.expired.push(m.report(*client, false));
+            }
+        }
+        idle
+    }
+
+    /// Removes `client`'s mapping at once (its upstream socket could not be
+    /// opened).
+    pub fn close(&mut self, client: SocketAddr) {
+        if let Some(m) = self.mappings.remove(&client) {
+            self.expired.push(m.report(client, false));
+        }
+    }
+
+    /// Mappings open.
+    pub fn len(&self) -> usize {
+        self.mappings.len()
+    }
+
+    /// Whether no mapping is open.
+    pub fn is_empty(&self) -> bool {
+        self.mappings.is_empty()
+    }
+
+    /// The counts so far.
+    pub fn report(&self) -> RelayReport {
+        let mut mappings: Vec<MappingReport> = self.expired.clone();
+        mappings.extend(self.mappings.iter().map(|(c, m)| m.report(*c, true)));
+        mappings.sort_by_key(|m| m.index);
+        let mut report = RelayReport {
+            mappings_opened: self.next_index,
+            mappings_expired: self.expired.len() as u64,
+            refused: self.refused,
+            orphaned: self.orphaned,
+            ..RelayReport::default()
+        };
+        for m in &mappings {
+            add(&mut report.up, &m.up);
+            add(&mut report.down, &m.down);
+        }
+        report.mappings = mappings;
+        report
+    }
+}
+
+impl Mapping {
+    fn report(&self, client: SocketAddr, open: bool) -> MappingReport {
+        MappingReport {
+            index: self.index,
+            client,
+            up: self.up.stats(),
+            down: self.down.stats(),
+            open,
+        }
+    }
+}
+
+/// `total += s`, field by field.
+fn add(total: &mut Stats, s: &Stats) {
+    total.offered += s.offered;
+    total.lost += s.lost;
+    total.dropped += s.dropped;
+    total.duplicated += s.duplicated;
+    total.reordered += s.reordered;
+    total.corrupted += s.corrupted;
+    total.delivered += s.delivered;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([192, 0, 2, 1], port))
+    }
+
+    #[test]
+    fn each_client_gets_its_own_mapping_and_packets_go_the_right_way() {
+        let mut relay = Relay::new(RelayConfig::default());
+        assert_eq!(relay.from_client(0.0, addr(1), vec![1]), Arrival::New { index: 0 });
+        assert_eq!(relay.from_client(0.1, addr(2), vec![2]), Arrival::New { index: 1 });
+        assert_eq!(relay.from_client(0.2, addr(1), vec![3]), Arrival::Known { index: 0 });
+        assert!(relay.from_upstream(0.3, addr(2), vec![4]));
+        let mut out = Vec::new();
+        relay.deliver(1.0, &mut out);
+        out.sort_by_key(|d| match d {
+            Delivery::ToUpstream { bytes, .. } | Delivery::ToClient { bytes, .. } => bytes[0],
+        });
+        assert_eq!(
+            out,
+            vec![
+                Delivery::ToUpstream {
+                    client: addr(1),
+                    bytes: vec![1]
+                },
+                Delivery::ToUpstream {
+                    client: addr(2),
+                    bytes: vec![2]
+                },
+                Delivery::ToUpstream {
+                    client: addr(1),
+                    bytes: vec![3]
+                },
+                Delivery::ToClient {
+                    client: addr(2),
+                    bytes: vec![4]
+                },
+            ]
+        );
+        assert_eq!(relay.next_due_s(), None);
+        let r = relay.report();
+        assert_eq!(
+            (r.up.offered, r.up.delivered, r.down.offered, r.down.delivered),
+            (3, 3, 1, 1)
+        );
+        assert_eq!(r.mappings_opened, 2);
+        assert_eq!(r.mappings.iter().map(|m| m.index).collect::<Vec<_>>(), vec![0, 1]);
+        assert_eq!(r.mappings[0].up.offered, 2);
+    }
+
+    #[test]
+    fn idle_mappings_expire_and_their_late_replies_are_orphans() {
+        let mut relay = Relay::new(RelayConfig {
+            idle_timeout_s: 30.0,
+            ..RelayConfig::default()
+        });
+        relay.from_client(0.0, addr(1), vec![1]);
+        relay.from_client(10.0, addr(2), vec![2]);
+        // Replies do not keep a mapping open.
+        relay.from_upstream(25.0, addr(1), vec![3]);
+        assert_eq!(relay.expire(29.9), Vec::<SocketAddr>::new());
+        assert_eq!(relay.expire(30.0), vec![addr(1)]);
+        assert_eq!(relay.len(), 1);
+        assert!(!relay.from_upstream(31.0, addr(1), vec![4]));
+        // The same client again is a new mapping, with a new index.
+        assert_eq!(relay.from_client(32.0, addr(1), vec![5]), Arrival::New { index: 2 });
+        let r = relay.report();
+        assert_eq!((r.mappings_opened, r.mappings_expired, r.orphaned), (3, 1, 1));
+        assert_eq!(r.mappings.iter().filter(|m| m.open).count(), 2);
+        assert_eq!(r.up.offered, 3);
+    }
+
+    #[test]
+    fn a_full_table_refuses_new_clients_but_serves_known_ones() {
+        let mut relay = Relay::new(RelayConfig {
+            max_mappings: 1,
+            ..RelayConfig::default()
+        });
+        relay.from_client(0.0, addr(1), vec![1]);
+        assert_eq!(relay.from_client(0.0, addr(2), vec![2]), Arrival::Refused);
+        assert_eq!(relay.from_client(0.0, addr(1), vec![3]), Arrival::Known { index: 0 });
+        relay.close(addr(1));
+        assert!(relay.is_empty());
+        let r = relay.report();
+        assert_eq!((r.refused, r.up.offered, r.mappings_expired), (1, 2, 1));
+    }
+}
