@@ -299,12 +299,12 @@ pub struct ModelInput {
 }
 
 impl ModelInput {
-    /// `profile` driving `scenario`'s route.
-    pub fn new(scenario: &Scenario, profile: HumanProfile) -> ModelInput {
+    /// `profile` driving `scenario`'s route, its variation drawn from `seed`.
+    pub fn new(scenario: &Scenario, profile: HumanProfile, seed: u64) -> ModelInput {
         let start = scenario.start_pose().translation.vector.into();
         ModelInput {
             name: format!("operator model `{}` on scenario `{}`", profile.name, scenario.name),
-            human: HumanOperator::new(profile, &scenario.operator, start, scenario.robot.radius_m),
+            human: HumanOperator::new(profile, &scenario.operator, start, scenario.robot.radius_m, seed),
             camera: profile.camera(),
             world: scenario.world(),
             next_frame_s: 0.0,
@@ -351,8 +351,11 @@ pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSour
         let (profile, path) = rest.split_once(':').map_or((rest, None), |(p, f)| (p, Some(f)));
         let profile = HumanProfile::by_name(profile)?;
         return match (path, scenario) {
-            (Some(path), _) => Ok(Box::new(ModelInput::new(&Scenario::load(Path::new(path))?, profile))),
-            (None, Some(s)) => Ok(Box::new(ModelInput::new(s, profile))),
+            (Some(path), _) => {
+                let scenario = Scenario::load(Path::new(path))?;
+                Ok(Box::new(ModelInput::new(&scenario, profile, scenario.seed)))
+            }
+            (None, Some(s)) => Ok(Box::new(ModelInput::new(s, profile, s.seed))),
             (None, None) => Err(InputError::Unknown(spec.to_owned())),
         };
     }

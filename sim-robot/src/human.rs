@@ -22,6 +22,8 @@
 use std::collections::VecDeque;
 
 use nalgebra::{Isometry2, Point2, Vector2};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::operator::ScriptedOperator;
@@ -205,7 +207,14 @@ pub struct HumanOperator {
     /// Decisions on their way to the hand: (effective at, stick).
     decisions: VecDeque<(f64, Vector2<f64>)>,
     hand: Vector2<f64>,
+    rng: ChaCha8Rng,
 }
+
+/// Each decision's reaction time varies by up to this fraction either way:
+/// people are not metronomes, and runs with different seeds should differ.
+const REACTION_SPREAD: f64 = 0.2;
+/// Hand tremor: uniform noise on each decided stick axis (stick units).
+const TREMOR: f64 = 0.03;
 
 /// The stick as the model holds it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -220,8 +229,9 @@ pub struct HumanStick {
 
 impl HumanOperator {
     /// An operator who will drive a robot of `robot_radius_m` from `start`
-    /// along `spec`'s waypoints (its speed is replaced by the profile's).
-    pub fn new(profile: HumanProfile, spec: &OperatorSpec, start: Point2<f64>, robot_radius_m: f64) -> Self {
+    /// along `spec`'s waypoints (its speed is replaced by the profile's);
+    /// `seed` draws the variation in reaction time and the tremor.
+    pub fn new(profile: HumanProfile, spec: &OperatorSpec, start: Point2<f64>, robot_radius_m: f64, seed: u64) -> Self {
         let spec = OperatorSpec {
             speed_mps: profile.cruise_mps,
             ..spec.clone()
@@ -234,6 +244,7 @@ impl HumanOperator {
             seen: None,
             decisions: VecDeque::new(),
             hand: Vector2::zeros(),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x4a11_d0e5),
         }
     }
 
@@ -264,7 +275,15 @@ impl HumanOperator {
         {
             let decision = self.decide(&frame, torque, k_m);
             self.seen = Some(frame);
-            self.decisions.push_back((now_s + self.profile.reaction_s, decision));
+            let spread = 1.0 + REACTION_SPREAD * self.rng.random_range(-1.0..=1.0);
+            let tremor = Vector2::new(
+                self.rng.random_range(-TREMOR..=TREMOR),
+                self.rng.random_range(-TREMOR..=TREMOR),
+            );
+            let at = now_s + self.profile.reaction_s * spread;
+            // A decision never overtakes an earlier one.
+            let at = self.decisions.back().map_or(at, |(last, _)| at.max(*last));
+            self.decisions.push_back((at, decision + tremor));
         }
         while self.decisions.front().is_some_and(|(at, _)| *at <= now_s) {
             if let Some((_, d)) = self.decisions.pop_front() {
@@ -287,17 +306,25 @@ impl HumanOperator {
     /// What the operator decides from one frame and the felt torque.
     fn decide(&mut self, frame: &CameraFrame, torque: Vector2<f64>, k_m: f64) -> Vector2<f64> {
         let p = &self.profile;
-        let v = self.route.step(&frame.pose);
+        let v = turn_then_go(self.route.step(&frame.pose));
         if k_m <= 0.0 {
             return Vector2::zeros();
         }
-        // What is visible in the robot's path: slow for it, veer from it.
+        // What is visible in the path the operator means to take: slow for
+        // it, veer from it.
         let half_width = self.robot_radius_m + 0.1;
+        let heading = if v.norm() > f64::EPSILON {
+            v.normalize()
+        } else {
+            Vector2::x()
+        };
         let mut ahead = f64::INFINITY;
         let mut veer: Vector2<f64> = Vector2::zeros();
         for q in &frame.points {
             let gap = q.coords.norm() - self.robot_radius_m;
-            if q.x > 0.0 && q.y.abs() < half_width {
+            let along = q.coords.dot(&heading);
+            let across = (q.coords - along * heading).norm();
+            if along > 0.0 && across < half_width {
                 ahead = ahead.min(gap);
             }
             if gap < p.caution_m {
@@ -315,6 +342,25 @@ impl HumanOperator {
         x_m += p.force_follow * torque;
         x_m.map(|c| c.clamp(-1.0, 1.0))
     }
+}
+
+/// A person with a forward camera turns towards a target before driving at
+/// it, and never backs up to reach it: the forward part of the route's
+/// velocity shrinks with the bearing, and a target abeam or behind is
+/// turned to at full stick sideways.
+fn turn_then_go(v: Vector2<f64>) -> Vector2<f64> {
+    let speed = v.norm();
+    if speed <= f64::EPSILON {
+        return v;
+    }
+    let bearing = v.y.atan2(v.x);
+    let forward = speed * bearing.cos().max(0.0);
+    let sideways = if bearing.abs() > std::f64::consts::FRAC_PI_2 {
+        speed * bearing.signum()
+    } else {
+        speed * bearing.sin()
+    };
+    Vector2::new(forward, sideways)
 }
 
 #[cfg(test)]
@@ -357,24 +403,32 @@ mod tests {
     #[test]
     fn decisions_reach_the_hand_after_the_reaction_time() {
         let profile = HumanProfile::steady();
-        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25);
+        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25, 1);
         let frame = profile.camera().capture(&World::default(), &Isometry2::identity(), 0.0);
         // Nothing seen yet: the deadman is not held.
         assert!(!h.step(0.0, Vector2::zeros(), 1.2).deadman);
         h.show(frame, 0.1);
         assert_eq!(h.step(0.1, Vector2::zeros(), 1.2).x_m, Vector2::zeros());
-        let early = h.step(0.1 + profile.reaction_s / 2.0, Vector2::zeros(), 1.2);
+        let early = h.step(
+            0.1 + profile.reaction_s * (1.0 - REACTION_SPREAD) - 0.01,
+            Vector2::zeros(),
+            1.2,
+        );
         assert!(early.deadman);
         assert_eq!(early.x_m, Vector2::zeros());
-        let late = h.step(0.1 + profile.reaction_s + 0.01, Vector2::zeros(), 1.2);
-        assert!((late.x_m.x - profile.cruise_mps / 1.2).abs() < 1e-9, "{late:?}");
+        let late = h.step(
+            0.1 + profile.reaction_s * (1.0 + REACTION_SPREAD) + 0.01,
+            Vector2::zeros(),
+            1.2,
+        );
+        assert!((late.x_m.x - profile.cruise_mps / 1.2).abs() <= TREMOR, "{late:?}");
     }
 
     #[test]
     fn a_visible_obstacle_ahead_slows_and_turns_the_operator() {
         let profile = HumanProfile::steady();
         let world = post(0.9, 0.1);
-        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25);
+        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25, 1);
         h.show(profile.camera().capture(&world, &Isometry2::identity(), 0.0), 0.0);
         h.step(0.0, Vector2::zeros(), 1.2);
         let s = h.step(1.0, Vector2::zeros(), 1.2);
@@ -386,7 +440,7 @@ mod tests {
     #[test]
     fn the_hand_gives_way_to_the_torque_at_once() {
         let profile = HumanProfile::careful();
-        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25);
+        let mut h = HumanOperator::new(profile, &spec(Point2::new(5.0, 0.0)), Point2::origin(), 0.25, 1);
         h.show(
             profile.camera().capture(&World::default(), &Isometry2::identity(), 0.0),
             0.0,
@@ -396,8 +450,23 @@ mod tests {
         let pushed = h.step(1.0, Vector2::new(-0.5, 0.0), 1.2);
         assert!((free.x_m.x - pushed.x_m.x - 0.5 * profile.compliance).abs() < 1e-9);
         // And, a reaction time later, the decision yields too.
-        let later = h.step(1.0 + profile.reaction_s + 0.01, Vector2::new(-0.5, 0.0), 1.2);
+        let later = h.step(
+            1.0 + profile.reaction_s * (1.0 + REACTION_SPREAD) + 0.01,
+            Vector2::new(-0.5, 0.0),
+            1.2,
+        );
         assert!(later.x_m.x < pushed.x_m.x - 0.05, "{later:?} vs {pushed:?}");
+    }
+
+    #[test]
+    fn a_target_behind_is_turned_to_not_reversed_to() {
+        let behind = turn_then_go(Vector2::new(-0.4, 0.01));
+        assert_eq!(behind.x, 0.0);
+        assert!((behind.y - 0.4).abs() < 1e-3);
+        let ahead = turn_then_go(Vector2::new(0.4, 0.0));
+        assert_eq!(ahead, Vector2::new(0.4, 0.0));
+        let half = turn_then_go(Vector2::new(0.3, 0.3));
+        assert!((half - Vector2::new(0.3, 0.3)).norm() < 1e-12);
     }
 
     #[test]

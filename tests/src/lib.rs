@@ -3,6 +3,8 @@
 //! controller that can send any bytes, and a recorder of the robot's own
 //! telemetry.
 
+pub mod lab;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -1,0 +1,178 @@
+//! The experiment harness behind `teleop-lab`: closed-loop runs of the
+//! whole system (operator model, GPP, link, impairment, supervisor, plant)
+//! under swept network impairments, with metrics, CSV/JSON and plots.
+//!
+//! Two link modes share the operator side ([`ModelInput`] and [`Link`]) and
+//! the metrics:
+//!
+//! - [`sim`]: everything in one thread on a virtual clock, the impairment
+//!   model applied to the encoded datagrams; hundreds of runs in minutes.
+//! - [`quic`]: the robot daemon in a child process, the operator station in
+//!   this one, real QUIC over loopback with the impairment beneath quinn,
+//!   in real time; to check that the sim mode tells the truth.
+//!
+//! [`ModelInput`]: operator_station::input::ModelInput
+//! [`Link`]: operator_station::link::Link
+
+pub mod experiments;
+pub mod metrics;
+pub mod plots;
+pub mod sim;
+pub mod sweep;
+
+use std::fmt;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use serde::Serialize;
+use sim_robot::human::HumanProfile;
+use sim_robot::scenario::Scenario;
+use teleop_protocol::netem::NetemSpec;
+
+pub use metrics::RunMetrics;
+
+/// What the operator has to go on, as in the seed's Fig. 18.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
+pub enum Condition {
+    /// The camera only: no force on the stick, no autonomous avoidance.
+    Vision,
+    /// The camera and F_b on the stick; the robot does not avoid by itself.
+    VisionForce,
+    /// The camera, F_b, and the DAP's autonomous avoidance: the seed's system.
+    VisionForceAvoidance,
+}
+
+impl Condition {
+    /// All three, in the seed's order.
+    pub const ALL: [Condition; 3] = [
+        Condition::Vision,
+        Condition::VisionForce,
+        Condition::VisionForceAvoidance,
+    ];
+
+    /// The name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Condition::Vision => "vision",
+            Condition::VisionForce => "vision+force",
+            Condition::VisionForceAvoidance => "vision+force+avoidance",
+        }
+    }
+
+    /// Whether the operator feels F_b.
+    pub fn force(self) -> bool {
+        self != Condition::Vision
+    }
+
+    /// Whether the robot avoids obstacles by itself.
+    pub fn autonomy(self) -> bool {
+        self == Condition::VisionForceAvoidance
+    }
+}
+
+impl fmt::Display for Condition {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A condition name that does not exist.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("unknown condition `{0}`: use vision, vision+force or vision+force+avoidance")]
+pub struct UnknownCondition(String);
+
+impl FromStr for Condition {
+    type Err = UnknownCondition;
+
+    fn from_str(s: &str) -> Result<Condition, UnknownCondition> {
+        Condition::ALL
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| UnknownCondition(s.to_owned()))
+    }
+}
+
+/// The network between the two sides, one spec per direction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Impairment {
+    /// A short label for tables and plots.
+    pub label: String,
+    /// Nominal round trip added (ms), for the x axis of plots.
+    pub rtt_ms: f64,
+    /// Operator to robot.
+    pub up: NetemSpec,
+    /// Robot to operator.
+    pub down: NetemSpec,
+}
+
+impl Impairment {
+    /// A symmetric path of `rtt_ms` round trip: each way half of it, with a
+    /// normal jitter of `jitter_frac` of that half and `loss_pct` random loss.
+    pub fn round_trip(rtt_ms: f64, jitter_frac: f64, loss_pct: f64) -> Result<Impairment, LabError> {
+        let one_way = rtt_ms / 2.0;
+        let mut text = String::new();
+        if one_way > 0.0 {
+            let jitter = one_way * jitter_frac;
+            text.push_str(&format!("delay {one_way}ms"));
+            if jitter > 0.0 {
+                text.push_str(&format!(" {jitter}ms distribution normal"));
+            }
+        }
+        if loss_pct > 0.0 {
+            text.push_str(&format!(" loss {loss_pct}%"));
+        }
+        let spec: NetemSpec = text.trim().parse().map_err(|e| LabError::Netem(format!("{e}")))?;
+        Ok(Impairment {
+            label: format!("{rtt_ms:.0} ms"),
+            rtt_ms,
+            up: spec.clone(),
+            down: spec,
+        })
+    }
+}
+
+/// One closed-loop run to make.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    /// The world and the route.
+    pub scenario: Arc<Scenario>,
+    /// What the operator has to go on.
+    pub condition: Condition,
+    /// Who drives.
+    pub operator: HumanProfile,
+    /// The network.
+    pub impairment: Impairment,
+    /// Plant, sonar and network noise seed.
+    pub seed: u64,
+    /// The delay-aware remedy on the operator station.
+    pub remedy: bool,
+    /// Give up after this long (s).
+    pub time_limit_s: f64,
+    /// Keep a row per GPP period (for Fig. 19 plots and trace files).
+    pub trace: bool,
+}
+
+/// A run could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum LabError {
+    /// The robot side could not be set up.
+    #[error("robot: {0}")]
+    Robot(String),
+    /// An impairment string is wrong.
+    #[error("impairment: {0}")]
+    Netem(String),
+    /// Files could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] sim_robot::plot::PlotError),
+    /// The real-time mode failed.
+    #[error("quic mode: {0}")]
+    Quic(String),
+}
