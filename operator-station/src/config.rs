@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
+use crate::delay::DelayShaping;
 use crate::drive::Dial;
 use crate::haptics::Saturation;
 use crate::link::HapticConfig;
@@ -36,6 +37,10 @@ pub struct DriveConfig {
     /// Join as an observer: feedback only, no commands.
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub observe: Option<bool>,
+    /// Delay-aware shaping: cap the commanded speed at 0.1 m per measured
+    /// round trip and scale K_b down above 150 ms (see the README) [default: false].
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub delay_shaping: Option<bool>,
     /// End the session after this many seconds.
     #[arg(long)]
     pub time_limit_s: Option<f64>,
@@ -115,6 +120,8 @@ pub struct DriveSettings {
     pub haptics: HapticConfig,
     /// The link impairment beneath QUIC, from this side (none by default).
     pub impairment: LinkImpairment,
+    /// The delay-aware remedy, if on.
+    pub delay_shaping: Option<DelayShaping>,
 }
 
 impl DriveConfig {
@@ -140,6 +147,7 @@ impl DriveConfig {
             robot_name: flags.robot_name.or(self.robot_name),
             input: flags.input.or(self.input),
             observe: flags.observe.or(self.observe),
+            delay_shaping: flags.delay_shaping.or(self.delay_shaping),
             time_limit_s: flags.time_limit_s.or(self.time_limit_s),
             k_b: flags.k_b.or(self.k_b),
             saturation: flags.saturation.or(self.saturation),
@@ -214,6 +222,7 @@ impl DriveConfig {
                 ..defaults
             },
             impairment,
+            delay_shaping: self.delay_shaping.unwrap_or(false).then(DelayShaping::default),
         })
     }
 }

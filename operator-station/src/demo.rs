@@ -110,6 +110,7 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         haptics: HapticConfig::default(),
         status_line: options.status_line,
         time_limit_s: options.time_limit_s,
+        delay_shaping: None,
     })
     .await;
     let truth = robot.telemetry.borrow().truth;

@@ -23,6 +23,7 @@ use teleop_protocol::{MAX_DATAGRAM_BYTES, Role, WIRE_VERSION};
 use tokio::sync::mpsc;
 use tracing::Instrument;
 
+use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick, View};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
@@ -65,6 +66,8 @@ pub struct DriveOptions {
     pub status_line: bool,
     /// End the session after this long (s), whatever the input says.
     pub time_limit_s: Option<f64>,
+    /// The delay-aware remedy, if on.
+    pub delay_shaping: Option<DelayShaping>,
 }
 
 /// A session could not be held.
@@ -266,7 +269,9 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
         input = %options.input.describe(),
         "session open"
     );
-    let link = Arc::new(Mutex::new(Link::new(welcome, options.haptics, now_s())));
+    let link = Arc::new(Mutex::new(
+        Link::new(welcome, options.haptics, now_s()).with_delay_shaping(options.delay_shaping),
+    ));
 
     let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
     // Unbounded: only the operator's own key presses and pings feed it.

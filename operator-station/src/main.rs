@@ -179,6 +179,7 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             haptics: settings.haptics,
             status_line: !args.quiet,
             time_limit_s: settings.time_limit_s,
+            delay_shaping: settings.delay_shaping,
         },
         impairment,
     )

@@ -25,6 +25,7 @@ fn options(pki: &Pki, robot: &robot_daemon::serve::RobotHandle) -> anyhow::Resul
         haptics: HapticConfig::default(),
         status_line: false,
         time_limit_s: Some(60.0),
+        delay_shaping: None,
     })
 }
 

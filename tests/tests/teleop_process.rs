@@ -79,6 +79,7 @@ fn child_operator() -> anyhow::Result<()> {
             haptics: HapticConfig::default(),
             status_line: false,
             time_limit_s: Some(120.0),
+            delay_shaping: None,
         })
         .await?;
         Ok(())
