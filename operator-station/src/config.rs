@@ -198,7 +198,7 @@ impl DriveConfig {
             None => Ok(NetemSpec::none()),
             Some(text) => NetemSpec::load(text).map_err(|e| DriveConfigError::Invalid {
                 field,
-                why: format!("{e} (a netem spec, e.g. \"delay 40ms 5ms loss 1%\")"),
+                why: e.to_string(),
             }),
         };
         let impairment = LinkImpairment::operator(

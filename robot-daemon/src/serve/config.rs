@@ -305,8 +305,7 @@ impl ServeConfig {
         };
         let netem = |field, text: &Option<String>| match text {
             None => Ok(NetemSpec::none()),
-            Some(text) => NetemSpec::load(text)
-                .map_err(|e| invalid(field, format!("{e} (a netem spec, e.g. \"delay 40ms 5ms loss 1%\")"))),
+            Some(text) => NetemSpec::load(text).map_err(|e| invalid(field, e.to_string())),
         };
         let impairment = LinkImpairment::robot(
             netem("netem_up", &self.netem_up)?,
