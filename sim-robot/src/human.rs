@@ -52,12 +52,13 @@ pub struct HumanProfile {
     pub caution_m: f64,
     /// ... to a stop at this distance (m from the robot's edge).
     pub stop_m: f64,
-    /// How hard a visible obstacle turns the operator away (stick units at
-    /// zero distance).
+    /// How hard a visible obstacle turns the operator away: the sideways
+    /// speed at zero distance as a fraction of the cruise speed.
     pub veer: f64,
     /// How much a felt torque slows the decision: speed ÷ (1 + this · |τ_b|).
     pub force_yield: f64,
-    /// How much of the felt torque the operator adds to the decision on purpose.
+    /// How much of the felt torque the operator adds to the decision on
+    /// purpose: full torque asks for this fraction of the cruise speed.
     pub force_follow: f64,
     /// Stick displacement per unit torque from the hand's compliance.
     pub compliance: f64,
@@ -334,12 +335,14 @@ impl HumanOperator {
         }
         let slow = ((ahead - p.stop_m) / (p.caution_m - p.stop_m).max(1e-6)).clamp(0.0, 1.0);
         let n = frame.points.len().max(1) as f64;
+        // Veering and following the force are at most the cruise speed.
+        let cruise = p.cruise_mps / k_m;
         let mut x_m = v / k_m;
         x_m.x *= slow;
-        x_m.y += p.veer * (veer.y / n.sqrt()).clamp(-1.0, 1.0);
+        x_m.y += p.veer * cruise * (veer.y / n.sqrt()).clamp(-1.0, 1.0);
         // What the hand feels.
         x_m /= 1.0 + p.force_yield * torque.norm();
-        x_m += p.force_follow * torque;
+        x_m += p.force_follow * cruise * torque;
         x_m.map(|c| c.clamp(-1.0, 1.0))
     }
 }
