@@ -21,5 +21,5 @@ mod spec;
 mod trace;
 
 pub use model::{Netem, Payload, Stats, Verdict};
-pub use spec::{NetemSpec, ParseError};
+pub use spec::{NetemError, NetemSpec, ParseError};
 pub use trace::{Trace, TraceError};
