@@ -27,7 +27,7 @@ use std::sync::Arc;
 use super::trace::{Trace, TraceError};
 
 /// The default queue limit (packets), as iproute2 sets it.
-pub(crate) const DEFAULT_LIMIT: u32 = 1000;
+const DEFAULT_LIMIT: u32 = 1000;
 
 /// A whole impairment, as `tc qdisc ... netem` would take it.
 ///
@@ -578,6 +578,10 @@ impl<'a> Parser<'a> {
         }
     }
 
+    fn text(&self, index: usize) -> &'a str {
+        self.tokens.get(index).map_or("", |t| t.text)
+    }
+
     /// Takes the next token, or fails pointing at the keyword that wanted it.
     fn take(&mut self, keyword: usize, what: &str) -> Result<(usize, &'a str), ParseError> {
         match self.tokens.get(self.pos) {
@@ -585,7 +589,7 @@ impl<'a> Parser<'a> {
                 self.pos += 1;
                 Ok((self.pos - 1, t.text))
             }
-            None => Err(self.error(keyword, format!("{} needs {what} after it", self.tokens[keyword].text))),
+            None => Err(self.error(keyword, format!("{} needs {what} after it", self.text(keyword)))),
         }
     }
 
@@ -641,7 +645,7 @@ impl<'a> Parser<'a> {
                 }
             };
             if let Some(&(_, first)) = seen.iter().find(|(c, _)| *c == clause) {
-                let first = self.tokens[first].text;
+                let first = self.text(first);
                 return Err(self.error(at, format!("{}: given twice (first as {first}); keep one", tok.text)));
             }
             seen.push((clause, at));

@@ -130,8 +130,7 @@ impl Trace {
     pub(crate) fn at(&self, t_s: f64, looped: bool) -> Option<Row> {
         let (first, last) = (self.rows.first()?, self.rows.last()?);
         let mut t = t_s.max(0.0);
-        if looped && self.rows.len() >= 2 {
-            let before_last = self.rows[self.rows.len() - 2];
+        if looped && let Some(before_last) = self.rows.len().checked_sub(2).and_then(|k| self.rows.get(k)) {
             let period = last.t_s + (last.t_s - before_last.t_s);
             t %= period;
         }
