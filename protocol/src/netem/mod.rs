@@ -22,5 +22,5 @@ mod trace;
 
 pub use model::{Netem, Payload, Stats, Verdict};
 pub use socket::{ImpairedSocket, ImpairmentHandle, ImpairmentStats, LinkImpairment};
-pub use spec::{NetemSpec, ParseError};
+pub use spec::{NetemError, NetemSpec, ParseError};
 pub use trace::{Trace, TraceError};
