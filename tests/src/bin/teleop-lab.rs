@@ -103,6 +103,39 @@ enum Command {
         )]
         conditions: Vec<String>,
     },
+    /// A few points in both link modes, sim and real QUIC, side by side.
+    Validate {
+        /// Folder for compare.csv and compare.json.
+        #[arg(long, default_value = "lab-results/validate")]
+        out: PathBuf,
+        /// Scenario [default: the built-in cluttered room].
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Conditions, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "vision+force+avoidance")]
+        conditions: Vec<String>,
+        /// Operator profile.
+        #[arg(long, default_value = "steady")]
+        operator: String,
+        /// Added round trips (ms), comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0,300")]
+        rtt_ms: Vec<f64>,
+        /// Seeds per point (1..=N).
+        #[arg(long, default_value_t = 2)]
+        seeds: u64,
+        /// Delay-aware remedy on.
+        #[arg(long)]
+        remedy: bool,
+    },
+    /// (Internal) the robot daemon for the quic mode; stops when stdin closes.
+    #[command(hide = true)]
+    Robot {
+        /// Where to write the true path (CSV).
+        #[arg(long)]
+        truth: PathBuf,
+        #[command(flatten)]
+        flags: Box<robot_daemon::serve::config::ServeConfig>,
+    },
     /// The seed's Fig. 19 (X_m, velocities, F_b) for one run.
     Fig19 {
         /// Folder for fig19.svg and fig19.csv.
@@ -235,6 +268,26 @@ fn main() -> Result<()> {
             let outcome = experiments::sweep(&grid, jobs(&common), &out, "sweep")?;
             print_summary(&outcome.summary);
         }
+        Command::Robot { truth, flags } => {
+            tracing_subscriber::fmt()
+                .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+                .with_writer(std::io::stderr)
+                .init();
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            runtime.block_on(teleop_tests::lab::quic::serve_child(*flags, &truth))?;
+        }
+        Command::Validate {
+            out,
+            scenario: path,
+            conditions,
+            operator,
+            rtt_ms,
+            seeds,
+            remedy,
+        } => validate(out, path, conditions, operator, rtt_ms, seeds, remedy)?,
         Command::Fig19 {
             out,
             scenario: path,
@@ -270,6 +323,87 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn validate(
+    out: PathBuf,
+    path: Option<PathBuf>,
+    conditions: Vec<String>,
+    operator: String,
+    rtt_ms: Vec<f64>,
+    seeds: u64,
+    remedy: bool,
+) -> Result<()> {
+    let scenario = scenario(path.as_ref())?;
+    let operator = HumanProfile::by_name(&operator)?;
+    let exe = std::env::current_exe().context("cannot find this program to start the robot child")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    teleop_tests::lab::sweep::make_dir(&out)?;
+    let mut rows = Vec::new();
+    for condition in &conditions {
+        let condition: Condition = condition.parse()?;
+        for &rtt in &rtt_ms {
+            for seed in 1..=seeds {
+                let spec = RunSpec {
+                    scenario: scenario.clone(),
+                    condition,
+                    operator,
+                    impairment: Impairment::round_trip(rtt, 0.1, 0.0)?,
+                    seed,
+                    remedy,
+                    time_limit_s: scenario.duration_s,
+                    trace: false,
+                };
+                let sim = teleop_tests::lab::sim::run(&spec)?.metrics;
+                eprintln!("{condition} {rtt:.0} ms seed {seed}: sim done, quic running in real time …");
+                let quic = runtime
+                    .block_on(teleop_tests::lab::quic::run(&spec, &exe, path.as_deref()))?
+                    .metrics;
+                eprintln!(
+                    "  sim:  goal {} in {:?} s, {} contacts, RTT p50 {:.0} ms\n  quic: goal {} in {:?} s, {} contacts, RTT p50 {:.0} ms",
+                    sim.reached_goal,
+                    sim.time_to_goal_s.map(|t| t.round()),
+                    sim.collisions,
+                    sim.rtt_p50_ms,
+                    quic.reached_goal,
+                    quic.time_to_goal_s.map(|t| t.round()),
+                    quic.collisions,
+                    quic.rtt_p50_ms
+                );
+                rows.push(sim);
+                rows.push(quic);
+            }
+        }
+    }
+    teleop_tests::lab::sweep::write_csv(&out.join("compare.csv"), &rows)?;
+    teleop_tests::lab::sweep::write_json(&out.join("compare.json"), &rows)?;
+    print_compare(&rows);
+    Ok(())
+}
+
+fn print_compare(rows: &[teleop_tests::lab::RunMetrics]) {
+    println!(
+        "{:<24} {:>6} {:>4} {:>5} {:>6} {:>8} {:>9} {:>8} {:>8} {:>10}",
+        "condition", "RTT", "seed", "mode", "goal", "time s", "contacts", "path m", "RTT p50", "τ rev/min"
+    );
+    for r in rows {
+        println!(
+            "{:<24} {:>6.0} {:>4} {:>5} {:>6} {:>8} {:>9} {:>8.1} {:>8.0} {:>10.1}",
+            r.condition,
+            r.nominal_rtt_ms,
+            r.seed,
+            r.mode,
+            r.reached_goal,
+            r.time_to_goal_s.map_or("-".into(), |t| format!("{t:.1}")),
+            r.collisions,
+            r.path_length_m,
+            r.rtt_p50_ms,
+            r.torque_reversals_per_min
+        );
+    }
 }
 
 /// `--link` text: one spec for both ways, or `UP // DOWN`.

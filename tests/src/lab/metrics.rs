@@ -119,10 +119,12 @@ impl PathMetrics {
     }
 }
 
-/// Ringing of τ_b: total variation and reversals with hysteresis.
+/// Ringing of τ_b: total variation, and reversals of the smoothed torque
+/// with hysteresis. Fed once per GPP period (50 ms in the default profile).
 #[derive(Debug, Clone, Default)]
 pub struct TorqueMetrics {
     last: Option<Vector2<f64>>,
+    smoothed: Option<Vector2<f64>>,
     variation: f64,
     axes: [Swing; 2],
     reversals: u64,
@@ -131,32 +133,41 @@ pub struct TorqueMetrics {
 
 /// Swings smaller than this do not count as reversals (stick units).
 const REVERSAL_HYSTERESIS: f64 = 0.05;
+/// The reversals are counted on τ_b smoothed with this gain per sample (a
+/// 0.2 s time constant at 50 ms): the swings of the operator's force loop
+/// (around 1 Hz), not the sonar's scan-to-scan noise (10 Hz).
+const SMOOTHING: f64 = 0.2;
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Swing {
-    /// The extreme since the last reversal and whether it was rising.
-    extreme: f64,
+    /// The extreme since the last reversal (the first value to begin
+    /// with) and whether the signal was rising towards it.
+    extreme: Option<f64>,
     rising: Option<bool>,
 }
 
 impl Swing {
     /// Feeds one value; true when it reverses the direction of travel.
     fn feed(&mut self, v: f64) -> bool {
+        let Some(extreme) = self.extreme else {
+            self.extreme = Some(v);
+            return false;
+        };
         match self.rising {
             None => {
-                if (v - self.extreme).abs() > REVERSAL_HYSTERESIS {
-                    self.rising = Some(v > self.extreme);
-                    self.extreme = v;
+                if (v - extreme).abs() > REVERSAL_HYSTERESIS {
+                    self.rising = Some(v > extreme);
+                    self.extreme = Some(v);
                 }
                 false
             }
             Some(rising) => {
-                if (rising && v > self.extreme) || (!rising && v < self.extreme) {
-                    self.extreme = v;
+                if (rising && v > extreme) || (!rising && v < extreme) {
+                    self.extreme = Some(v);
                     false
-                } else if (v - self.extreme).abs() > REVERSAL_HYSTERESIS {
+                } else if (v - extreme).abs() > REVERSAL_HYSTERESIS {
                     self.rising = Some(!rising);
-                    self.extreme = v;
+                    self.extreme = Some(v);
                     true
                 } else {
                     false
@@ -177,8 +188,10 @@ impl TorqueMetrics {
         }
         self.last = Some(tau);
         self.peak = self.peak.max(tau.norm());
+        let smoothed = self.smoothed.map_or(tau, |s| s + (tau - s) * SMOOTHING);
+        self.smoothed = Some(smoothed);
         for (axis, swing) in self.axes.iter_mut().enumerate() {
-            if swing.feed(tau[axis]) {
+            if swing.feed(smoothed[axis]) {
                 self.reversals += 1;
             }
         }
@@ -232,14 +245,20 @@ mod tests {
         let (_, reversals, peak) = steady.summary(5.0);
         assert_eq!(reversals, 0.0);
         assert!((peak - 0.5).abs() < 1e-12);
+        // ±0.3 swinging at 1 Hz (20 samples a period): two reversals a second.
         let mut ringing = TorqueMetrics::default();
-        for i in 0..100 {
-            // ±0.3 every other sample: 99 reversals in 5 s.
-            ringing.observe(Vector2::new(0.0, if i % 2 == 0 { 0.3 } else { -0.3 }));
+        for i in 0..200 {
+            ringing.observe(Vector2::new(0.0, if (i / 10) % 2 == 0 { 0.3 } else { -0.3 }));
         }
-        let (variation, reversals, _) = ringing.summary(5.0);
-        assert!((reversals - 98.0 * 12.0).abs() < 13.0, "{reversals}");
-        assert!((variation - 99.0 * 0.6 / 5.0).abs() < 1e-9);
+        let (variation, reversals, _) = ringing.summary(10.0);
+        assert!((reversals - 120.0).abs() <= 12.0, "{reversals}");
+        assert!((variation - 19.0 * 0.6 / 10.0).abs() < 1e-9);
+        // Flipping every sample (10 Hz) is chatter: smoothed away.
+        let mut chatter = TorqueMetrics::default();
+        for i in 0..200 {
+            chatter.observe(Vector2::new(0.0, if i % 2 == 0 { 0.1 } else { -0.1 }));
+        }
+        assert_eq!(chatter.summary(10.0).1, 0.0);
         // Noise under the hysteresis is not ringing.
         let mut noise = TorqueMetrics::default();
         for i in 0..100 {

@@ -17,6 +17,7 @@
 pub mod experiments;
 pub mod metrics;
 pub mod plots;
+pub mod quic;
 pub mod sim;
 pub mod sweep;
 

@@ -135,11 +135,15 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     while step < steps {
         let t = step as f64 * t1;
         // The robot.
-        while let Some(bytes) = uplink.dequeue(t) {
+        // A datagram arrives when the model releases it, between servo
+        // periods as on the real robot; the supervisor applies it at the
+        // next period and the echo's hold time covers the wait.
+        while let Some(arrived) = uplink.next_due_s().filter(|due| *due <= t) {
+            let Some(bytes) = uplink.dequeue(t) else { break };
             match codec::decode::<up::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
                 Ok(up::Datagram::Command(command)) => {
-                    ages.push(t - command.sent_at_us as f64 * 1e-6);
-                    let _ = supervisor.command(SESSION, &command, t);
+                    ages.push(arrived - command.sent_at_us as f64 * 1e-6);
+                    let _ = supervisor.command(SESSION, &command, arrived);
                 }
                 Err(_) => supervisor.undecodable(),
             }
@@ -161,9 +165,10 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
             }
         }
         // The operator.
-        while let Some(bytes) = downlink.dequeue(t) {
+        while let Some(arrived) = downlink.next_due_s().filter(|due| *due <= t) {
+            let Some(bytes) = downlink.dequeue(t) else { break };
             match codec::decode::<down::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
-                Ok(down::Datagram::Feedback(feedback)) => link.on_feedback(t, feedback),
+                Ok(down::Datagram::Feedback(feedback)) => link.on_feedback(arrived, feedback),
                 Err(_) => link.on_undecodable(),
             }
         }
