@@ -29,7 +29,9 @@ use serde::Serialize;
 use crate::netem::socket::derive_seed;
 use crate::netem::{Netem, NetemSpec, Stats};
 
-/// What the relay does to each direction, and its table's limits.
+/// What the relay does to each direction, and its table's limits. Specs
+/// that name a trace must come from [`NetemSpec::load`] (the models are
+/// made as clients appear; [`udp::run`] refuses an unread trace up front).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RelayConfig {
     /// Client → upstream (operator → robot when operators dial through it).

@@ -180,6 +180,9 @@ impl ImpairedSocket {
     ) -> io::Result<(Arc<ImpairedSocket>, ImpairmentHandle)> {
         let runtime = tokio::runtime::Handle::try_current()
             .map_err(|_| io::Error::other("no tokio runtime for the impairment"))?;
+        for spec in [&impairment.egress, &impairment.ingress] {
+            unread_trace(spec)?;
+        }
         let egress = (!impairment.egress.is_none()).then(|| Egress {
             model: Mutex::new(Netem::new(
                 &impairment.egress,
@@ -209,6 +212,18 @@ impl ImpairedSocket {
         }
         let handle = ImpairmentHandle { shared: shared.clone() };
         Ok((Arc::new(ImpairedSocket { inner, shared }), handle))
+    }
+}
+
+/// An error if `spec` names a trace file that was not read (the spec was
+/// parsed, not [`NetemSpec::load`]ed), which [`Netem::new`] cannot use.
+pub(crate) fn unread_trace(spec: &NetemSpec) -> io::Result<()> {
+    match spec.trace_path() {
+        Some(path) if !spec.trace_loaded() => Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("the netem spec names trace {path}, which was not read: make the spec with NetemSpec::load"),
+        )),
+        _ => Ok(()),
     }
 }
 
@@ -688,6 +703,17 @@ mod tests {
         assert_eq!(sb.ingress.map(|s| s.delivered), Some(20));
         assert_eq!(sb.egress.map(|s| s.offered), Some(0));
         assert_eq!((sa.send_dropped, sa.send_failed, sb.recv_oversized), (0, 0, 0));
+    }
+
+    #[tokio::test]
+    async fn a_trace_that_was_not_read_is_an_error_not_a_panic() {
+        let impairment = LinkImpairment {
+            egress: "trace /nonexistent/t.csv".parse().unwrap(),
+            ingress: NetemSpec::none(),
+            seed: 1,
+        };
+        let e = ImpairedSocket::new(std::net::UdpSocket::bind("127.0.0.1:0").unwrap(), &impairment).unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::InvalidInput, "{e}");
     }
 
     #[tokio::test]

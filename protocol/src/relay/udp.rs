@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::{Arrival, Delivery, Relay, RelayConfig, RelayReport};
-use crate::netem::socket::WRITABLE_WAIT;
+use crate::netem::socket::{WRITABLE_WAIT, unread_trace};
 
 /// What a run did: the table's counts and the glue's drops.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -53,13 +53,16 @@ const INBOX: usize = 4096;
 const MAX_DATAGRAM: usize = 64 * 1024;
 
 /// Relays between clients on `listen` and `upstream` as `config` says until
-/// `shutdown` completes, then returns the counts. Call inside tokio.
+/// `shutdown` completes, then returns the counts. Call inside tokio. A spec
+/// that names a trace must come from [`NetemSpec::load`](crate::netem::NetemSpec::load).
 pub async fn run(
     listen: UdpSocket,
     upstream: SocketAddr,
     config: RelayConfig,
     shutdown: impl Future<Output = ()>,
 ) -> io::Result<RunReport> {
+    unread_trace(&config.up)?;
+    unread_trace(&config.down)?;
     let start = Instant::now();
     let now_s = || start.elapsed().as_secs_f64();
     let mut relay = Relay::new(config);
