@@ -113,7 +113,9 @@ pub fn fig19(title: &str, trace: &[TraceRow]) -> Result<String, PlotError> {
         let panels = body.split_evenly((3, 1));
         let t_end = trace.last().map_or(1.0, |r| r.t.max(1e-3));
         type Pick = fn(&TraceRow) -> f64;
-        let rows: [(&str, &str, [(&str, Pick); 2]); 3] = [
+        /// Panel title, unit, and its two lines.
+        type Panel = (&'static str, &'static str, [(&'static str, Pick); 2]);
+        let rows: [Panel; 3] = [
             (
                 "joystick X_m",
                 "stick",
