@@ -1,8 +1,8 @@
 //! `teleop-lab`: latency and jitter experiments on the whole system.
 //!
-//! - `fig18`: the seed's Fig. 18 comparison (vision; vision + force; vision
-//!   + force + autonomous avoidance) across added round trips, with and
-//!   without the delay-aware remedy, several operators and seeds each.
+//! - `fig18`: the seed's Fig. 18 comparison (vision; vision and force;
+//!   vision, force and autonomous avoidance) across added round trips, with
+//!   and without the delay-aware remedy, several operators and seeds each.
 //! - `sweep`: any conditions under any list of netem-style impairments.
 //! - `fig19`: the seed's Fig. 19 time series for one run.
 //! - `validate`: a few points in both link modes (sim and real QUIC) side
