@@ -21,7 +21,7 @@
 
 pub mod udp;
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
 
 use serde::Serialize;
@@ -112,9 +112,15 @@ pub struct RelayReport {
     pub refused: u64,
     /// Upstream packets for a mapping that no longer exists.
     pub orphaned: u64,
-    /// Every mapping, open or expired, in order of creation.
+    /// The open mappings and the [`RECENT_EXPIRED`] most recently expired
+    /// ones, in order of creation (`up`, `down` and `mappings_expired`
+    /// count every mapping, however old).
     pub mappings: Vec<MappingReport>,
 }
+
+/// Expired mappings a [`RelayReport`] lists one by one; older ones are in
+/// its totals only, so a long run's table stays small.
+pub const RECENT_EXPIRED: usize = 64;
 
 /// One mapping's counts.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -137,9 +143,18 @@ pub struct Relay {
     config: RelayConfig,
     mappings: HashMap<SocketAddr, Mapping>,
     next_index: u64,
-    expired: Vec<MappingReport>,
+    expired: Expired,
     refused: u64,
     orphaned: u64,
+}
+
+/// The mappings that have expired: totals, and the most recent few.
+#[derive(Debug, Default)]
+struct Expired {
+    count: u64,
+    up: Stats,
+    down: Stats,
+    recent: VecDeque<MappingReport>,
 }
 
 #[derive(Debug)]
@@ -161,7 +176,7 @@ impl Relay {
             config,
             mappings: HashMap::new(),
             next_index: 0,
-            expired: Vec::new(),
+            expired: Expired::default(),
             refused: 0,
             orphaned: 0,
         }
@@ -279,22 +294,37 @@ impl Relay {
 
     /// The counts so far.
     pub fn report(&self) -> RelayReport {
-        let mut mappings: Vec<MappingReport> = self.expired.clone();
-        mappings.extend(self.mappings.iter().map(|(c, m)| m.report(*c, true)));
-        mappings.sort_by_key(|m| m.index);
         let mut report = RelayReport {
+            up: self.expired.up,
+            down: self.expired.down,
             mappings_opened: self.next_index,
-            mappings_expired: self.expired.len() as u64,
+            mappings_expired: self.expired.count,
             refused: self.refused,
             orphaned: self.orphaned,
-            ..RelayReport::default()
+            mappings: Vec::with_capacity(self.expired.recent.len() + self.mappings.len()),
         };
-        for m in &mappings {
-            add(&mut report.up, &m.up);
-            add(&mut report.down, &m.down);
+        report.mappings.extend(self.expired.recent.iter().cloned());
+        for (client, m) in &self.mappings {
+            let open = m.report(*client, true);
+            add(&mut report.up, &open.up);
+            add(&mut report.down, &open.down);
+            report.mappings.push(open);
         }
-        report.mappings = mappings;
+        report.mappings.sort_by_key(|m| m.index);
         report
+    }
+}
+
+impl Expired {
+    /// Counts `m` and keeps it among the recent, forgetting the oldest.
+    fn push(&mut self, m: MappingReport) {
+        self.count += 1;
+        add(&mut self.up, &m.up);
+        add(&mut self.down, &m.down);
+        if self.recent.len() >= RECENT_EXPIRED {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(m);
     }
 }
 
@@ -408,5 +438,30 @@ mod tests {
         assert!(relay.is_empty());
         let r = relay.report();
         assert_eq!((r.refused, r.up.offered, r.mappings_expired), (1, 2, 1));
+    }
+
+    /// A long run with many clients coming and going: the report lists the
+    /// open mappings and the recent expired ones, and counts them all.
+    #[test]
+    fn expired_mappings_are_counted_but_only_the_recent_are_listed() {
+        let mut relay = Relay::new(RelayConfig {
+            idle_timeout_s: 1.0,
+            ..RelayConfig::default()
+        });
+        let n = 3 * RECENT_EXPIRED as u16;
+        for port in 0..n {
+            relay.from_client(f64::from(port), addr(port), vec![1]);
+            relay.expire(f64::from(port) + 0.5);
+        }
+        let r = relay.report();
+        assert_eq!(r.mappings_opened, u64::from(n));
+        // The newest is still open; every other has expired.
+        assert_eq!(r.mappings_expired, u64::from(n) - 1);
+        assert_eq!(r.up.offered, u64::from(n), "the totals count every mapping");
+        assert_eq!(r.mappings.len(), RECENT_EXPIRED + 1);
+        let indices: Vec<u64> = r.mappings.iter().map(|m| m.index).collect();
+        let newest = u64::from(n) - 1;
+        assert_eq!(indices, (newest - RECENT_EXPIRED as u64..=newest).collect::<Vec<_>>());
+        assert!(r.mappings.last().is_some_and(|m| m.open));
     }
 }
