@@ -11,7 +11,7 @@
 //!
 //! ```
 //! use teleop_protocol::relay::{Arrival, Delivery, Relay, RelayConfig};
-//! let mut relay = Relay::new(RelayConfig::default());
+//! let mut relay = Relay::new(RelayConfig::default()).expect("no trace to read");
 //! let client = "192.0.2.1:5000".parse().unwrap();
 //! assert_eq!(relay.from_client(0.0, client, vec![1, 2, 3]), Arrival::New { index: 0 });
 //! let mut out = Vec::new();
@@ -31,7 +31,8 @@ use crate::netem::{Netem, NetemSpec, Stats};
 
 /// What the relay does to each direction, and its table's limits. Specs
 /// that name a trace must come from [`NetemSpec::load`] (the models are
-/// made as clients appear; [`udp::run`] refuses an unread trace up front).
+/// made as clients appear, so [`Relay::new`] refuses an unread trace up
+/// front).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RelayConfig {
     /// Client → upstream (operator → robot when operators dial through it).
@@ -122,6 +123,19 @@ pub struct RelayReport {
 /// its totals only, so a long run's table stays small.
 pub const RECENT_EXPIRED: usize = 64;
 
+/// A [`RelayConfig`] the relay cannot use.
+#[derive(Debug, thiserror::Error)]
+pub enum RelayError {
+    /// A direction's spec names a trace file that was not read.
+    #[error("the relay's {direction} spec names trace {path}, which was not read: make the spec with NetemSpec::load")]
+    UnreadTrace {
+        /// `up` or `down`.
+        direction: &'static str,
+        /// The trace file the spec names.
+        path: String,
+    },
+}
+
 /// One mapping's counts.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MappingReport {
@@ -170,16 +184,27 @@ const UP_STREAM: u64 = 0;
 const DOWN_STREAM: u64 = 1;
 
 impl Relay {
-    /// An empty table.
-    pub fn new(config: RelayConfig) -> Relay {
-        Relay {
+    /// An empty table, or an error if a direction's spec names a trace
+    /// that was not read (its models could not be made).
+    pub fn new(config: RelayConfig) -> Result<Relay, RelayError> {
+        for (direction, spec) in [("up", &config.up), ("down", &config.down)] {
+            if let Some(path) = spec.trace_path()
+                && !spec.trace_loaded()
+            {
+                return Err(RelayError::UnreadTrace {
+                    direction,
+                    path: path.to_owned(),
+                });
+            }
+        }
+        Ok(Relay {
             config,
             mappings: HashMap::new(),
             next_index: 0,
             expired: Expired::default(),
             refused: 0,
             orphaned: 0,
-        }
+        })
     }
 
     /// The configuration.
@@ -200,6 +225,7 @@ impl Relay {
                 let index = self.next_index;
                 self.next_index += 1;
                 let seed = derive_seed(self.config.seed, index);
+                // Netem::new cannot panic: Relay::new refused unread traces.
                 self.mappings.insert(
                     client,
                     Mapping {
@@ -361,7 +387,7 @@ mod tests {
 
     #[test]
     fn each_client_gets_its_own_mapping_and_packets_go_the_right_way() {
-        let mut relay = Relay::new(RelayConfig::default());
+        let mut relay = Relay::new(RelayConfig::default()).unwrap();
         assert_eq!(relay.from_client(0.0, addr(1), vec![1]), Arrival::New { index: 0 });
         assert_eq!(relay.from_client(0.1, addr(2), vec![2]), Arrival::New { index: 1 });
         assert_eq!(relay.from_client(0.2, addr(1), vec![3]), Arrival::Known { index: 0 });
@@ -408,7 +434,8 @@ mod tests {
         let mut relay = Relay::new(RelayConfig {
             idle_timeout_s: 30.0,
             ..RelayConfig::default()
-        });
+        })
+        .unwrap();
         relay.from_client(0.0, addr(1), vec![1]);
         relay.from_client(10.0, addr(2), vec![2]);
         // Replies do not keep a mapping open.
@@ -430,7 +457,8 @@ mod tests {
         let mut relay = Relay::new(RelayConfig {
             max_mappings: 1,
             ..RelayConfig::default()
-        });
+        })
+        .unwrap();
         relay.from_client(0.0, addr(1), vec![1]);
         assert_eq!(relay.from_client(0.0, addr(2), vec![2]), Arrival::Refused);
         assert_eq!(relay.from_client(0.0, addr(1), vec![3]), Arrival::Known { index: 0 });
@@ -447,7 +475,8 @@ mod tests {
         let mut relay = Relay::new(RelayConfig {
             idle_timeout_s: 1.0,
             ..RelayConfig::default()
-        });
+        })
+        .unwrap();
         let n = 3 * RECENT_EXPIRED as u16;
         for port in 0..n {
             relay.from_client(f64::from(port), addr(port), vec![1]);
@@ -463,5 +492,21 @@ mod tests {
         let newest = u64::from(n) - 1;
         assert_eq!(indices, (newest - RECENT_EXPIRED as u64..=newest).collect::<Vec<_>>());
         assert!(r.mappings.last().is_some_and(|m| m.open));
+    }
+
+    /// The pure core never reaches `Netem::new`'s panic: a spec whose trace
+    /// was not read is refused when the relay is made.
+    #[test]
+    fn a_trace_that_was_not_read_is_refused_up_front() {
+        let e = Relay::new(RelayConfig {
+            down: "trace /nonexistent/t.csv".parse().unwrap(),
+            ..RelayConfig::default()
+        })
+        .unwrap_err();
+        assert!(
+            matches!(&e, RelayError::UnreadTrace { direction: "down", path } if path == "/nonexistent/t.csv"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("NetemSpec::load"), "{e}");
     }
 }

@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::{Arrival, Delivery, Relay, RelayConfig, RelayReport};
-use crate::netem::socket::{WRITABLE_WAIT, unread_trace};
+use crate::netem::socket::WRITABLE_WAIT;
 
 /// What a run did: the table's counts and the glue's drops.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -54,18 +54,17 @@ const MAX_DATAGRAM: usize = 64 * 1024;
 
 /// Relays between clients on `listen` and `upstream` as `config` says until
 /// `shutdown` completes, then returns the counts. Call inside tokio. A spec
-/// that names a trace must come from [`NetemSpec::load`](crate::netem::NetemSpec::load).
+/// that names a trace must come from [`NetemSpec::load`](crate::netem::NetemSpec::load)
+/// (an `InvalidInput` error otherwise, see [`Relay::new`]).
 pub async fn run(
     listen: UdpSocket,
     upstream: SocketAddr,
     config: RelayConfig,
     shutdown: impl Future<Output = ()>,
 ) -> io::Result<RunReport> {
-    unread_trace(&config.up)?;
-    unread_trace(&config.down)?;
+    let mut relay = Relay::new(config).map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
     let start = Instant::now();
     let now_s = || start.elapsed().as_secs_f64();
-    let mut relay = Relay::new(config);
     let mut sockets: HashMap<SocketAddr, Upstream> = HashMap::new();
     let (inbox_tx, mut inbox) = mpsc::channel::<(SocketAddr, Vec<u8>)>(INBOX);
     let inbox_dropped = Arc::new(AtomicU64::new(0));
