@@ -16,7 +16,7 @@
 //!   writability at most [`WRITABLE_WAIT`] and tries once more; if the
 //!   socket is still full the packet is dropped and counted
 //!   ([`ImpairmentStats::send_dropped`]), as a full buffer loses packets on
-//!   a real link too, and the task never waits longer behind it.
+//!   a real link too, and the rest of that batch is not waited for again.
 //! - **Ingress** (`poll_recv`): everything the real socket holds is read
 //!   (GRO batches split at their `stride`), offered to the ingress model with
 //!   its [`RecvMeta`], and what is due is handed to quinn; when nothing is
@@ -33,6 +33,7 @@
 //! impaired endpoint ends its impairment.
 
 use std::fmt;
+use std::future::Future;
 use std::io::{self, IoSliceMut};
 use std::net::{IpAddr, SocketAddr};
 use std::pin::Pin;
@@ -419,8 +420,8 @@ const SLOTS: usize = 4;
 const SLOT_BYTES: usize = 64 * 1024;
 /// Reads of the real socket per `poll_recv` before yielding to quinn.
 const MAX_READS_PER_POLL: usize = 16;
-/// Longest the egress task waits for the real socket to become writable
-/// before it drops the packet.
+/// Longest a batch of sends (the egress task's, or the relay's) waits for
+/// a full socket to become writable before it drops the packet.
 pub const WRITABLE_WAIT: Duration = Duration::from_millis(2);
 /// Wait before retrying when the clock and the model disagree on "due".
 const RETRY: Duration = Duration::from_millis(1);
@@ -452,14 +453,16 @@ impl Shared {
         self.start.elapsed().as_secs_f64()
     }
 
-    /// The instant of model time `t_s`; a time that is not a number is
-    /// now, one beyond `Duration` far away.
+    /// The instant of model time `t_s`.
     fn at(&self, t_s: f64) -> Instant {
         instant_at(self.start, t_s)
     }
 }
 
-fn instant_at(start: Instant, t_s: f64) -> Instant {
+/// The instant `t_s` seconds after `start` (model or relay time): a time
+/// that is not a number, or negative, is `start`; one beyond `Duration` is
+/// [`FAR`] away.
+pub(crate) fn instant_at(start: Instant, t_s: f64) -> Instant {
     match Duration::try_from_secs_f64(t_s) {
         Ok(d) => start.checked_add(d).unwrap_or_else(|| start + FAR),
         Err(_) if t_s > 0.0 => start + FAR,
@@ -468,7 +471,51 @@ fn instant_at(start: Instant, t_s: f64) -> Instant {
 }
 
 /// Far enough away to mean never.
-const FAR: Duration = Duration::from_secs(365 * 24 * 3600);
+pub(crate) const FAR: Duration = Duration::from_secs(365 * 24 * 3600);
+
+/// The sends of one batch of released packets, through sockets that may be
+/// full, so that the batch never waits on them for longer than
+/// [`WRITABLE_WAIT`] in all.
+///
+/// tokio learns that a socket is writable from its reactor, so a new socket
+/// (or one that was full a moment ago) says `WouldBlock` until the reactor
+/// has looked: the first refused send waits for writability at most
+/// [`WRITABLE_WAIT`] and tries once more. Once such a wait has run out, the
+/// batch's later refused sends return `WouldBlock` at once, for the caller
+/// to drop and count.
+#[derive(Debug, Default)]
+pub(crate) struct SendBatch {
+    full: bool,
+}
+
+impl SendBatch {
+    /// Sends with `try_send`; if that says `WouldBlock` and no wait of this
+    /// batch has run out yet, waits for `writable` (bounded) and tries again.
+    pub(crate) async fn send<W>(
+        &mut self,
+        mut try_send: impl FnMut() -> io::Result<()>,
+        writable: impl FnOnce() -> W,
+    ) -> io::Result<()>
+    where
+        W: Future<Output = io::Result<()>>,
+    {
+        let sent = try_send();
+        if self.full || !would_block(&sent) {
+            return sent;
+        }
+        let sent = match tokio::time::timeout(WRITABLE_WAIT, writable()).await {
+            Ok(Ok(())) => try_send(),
+            Ok(Err(e)) => Err(e),
+            Err(_) => Err(io::ErrorKind::WouldBlock.into()),
+        };
+        self.full = would_block(&sent);
+        sent
+    }
+}
+
+fn would_block(sent: &io::Result<()>) -> bool {
+    matches!(sent, Err(e) if e.kind() == io::ErrorKind::WouldBlock)
+}
 
 struct Egress {
     model: Mutex<Netem<Outgoing>>,
@@ -537,9 +584,7 @@ async fn send_due(shared: Arc<Shared>, inner: Arc<dyn AsyncUdpSocket>) {
             }
             model.next_due_s()
         };
-        // Once the socket stayed full for WRITABLE_WAIT, the rest of this
-        // batch is dropped without waiting again.
-        let mut full = false;
+        let mut batch = SendBatch::default();
         for packet in due.drain(..) {
             let transmit = Transmit {
                 destination: packet.destination,
@@ -548,16 +593,13 @@ async fn send_due(shared: Arc<Shared>, inner: Arc<dyn AsyncUdpSocket>) {
                 segment_size: None,
                 src_ip: packet.src_ip,
             };
-            let mut sent = inner.try_send(&transmit);
-            if !full && matches!(&sent, Err(e) if e.kind() == io::ErrorKind::WouldBlock) {
-                let writable = std::future::poll_fn(|cx| poller.as_mut().poll_writable(cx));
-                sent = match tokio::time::timeout(WRITABLE_WAIT, writable).await {
-                    Ok(Ok(())) => inner.try_send(&transmit),
-                    Ok(Err(e)) => Err(e),
-                    Err(_) => Err(io::ErrorKind::WouldBlock.into()),
-                };
-                full = matches!(&sent, Err(e) if e.kind() == io::ErrorKind::WouldBlock);
-            }
+            let poller = &mut poller;
+            let sent = batch
+                .send(
+                    || inner.try_send(&transmit),
+                    move || std::future::poll_fn(move |cx| poller.as_mut().poll_writable(cx)),
+                )
+                .await;
             match sent {
                 Ok(()) => {}
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
@@ -617,6 +659,47 @@ mod tests {
         assert_eq!(instant_at(start, -1.0), start);
         assert_eq!(instant_at(start, f64::NAN), start);
         assert_eq!(instant_at(start, f64::INFINITY), start + FAR);
+    }
+
+    #[tokio::test]
+    async fn a_batch_waits_for_a_full_socket_once_then_drops_at_once() {
+        let refused = || -> io::Result<()> { Err(io::ErrorKind::WouldBlock.into()) };
+        let mut batch = SendBatch::default();
+        let (mut tries, mut waits) = (0, 0);
+        for _ in 0..3 {
+            let sent = batch
+                .send(
+                    || {
+                        tries += 1;
+                        refused()
+                    },
+                    || {
+                        waits += 1;
+                        std::future::pending::<io::Result<()>>()
+                    },
+                )
+                .await;
+            assert!(would_block(&sent), "{sent:?}");
+        }
+        // The wait ran out (no second try), and later sends do not wait.
+        assert_eq!((tries, waits), (3, 1), "one wait, then no more in this batch");
+        // A socket with room still sends, and other errors pass through.
+        assert!(batch.send(|| Ok(()), std::future::pending).await.is_ok());
+        let failed = batch
+            .send(|| Err(io::ErrorKind::ConnectionRefused.into()), std::future::pending)
+            .await;
+        assert_eq!(failed.unwrap_err().kind(), io::ErrorKind::ConnectionRefused);
+        // A socket that becomes writable in time (a new one, say) sends on
+        // the second try.
+        let mut batch = SendBatch::default();
+        let mut first = true;
+        let sent = batch
+            .send(
+                || if std::mem::take(&mut first) { refused() } else { Ok(()) },
+                || std::future::ready(Ok(())),
+            )
+            .await;
+        assert!(sent.is_ok(), "{sent:?}");
     }
 
     #[test]

@@ -3,8 +3,12 @@
 //!
 //! One task owns the table and every model; each upstream socket has a
 //! reader task that hands its datagrams over a bounded channel (dropped and
-//! counted when the relay is behind). Sends never wait longer than
-//! [`WRITABLE_WAIT`]: a full socket buffer drops the packet and counts it.
+//! counted when the relay is behind). The task never waits on a send for
+//! longer than [`WRITABLE_WAIT`] per batch of released packets: a full
+//! socket buffer drops the packet and counts it, and once a wait has run
+//! out the rest of the batch is not waited for again.
+//!
+//! [`WRITABLE_WAIT`]: crate::netem::socket::WRITABLE_WAIT
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -20,7 +24,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::{Arrival, Delivery, Relay, RelayConfig, RelayReport};
-use crate::netem::socket::WRITABLE_WAIT;
+use crate::netem::socket::{SendBatch, instant_at};
 
 /// What a run did: the table's counts and the glue's drops.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -114,13 +118,22 @@ pub async fn run(
             }
         }
         relay.deliver(now_s(), &mut due);
+        let mut batch = SendBatch::default();
         for delivery in due.drain(..) {
             let sent = match &delivery {
                 Delivery::ToUpstream { client, bytes } => match sockets.get(client) {
-                    Some(u) => send_bounded(&u.socket, bytes, None).await,
+                    Some(u) => {
+                        batch
+                            .send(|| u.socket.try_send(bytes).map(drop), || u.socket.writable())
+                            .await
+                    }
                     None => Ok(()),
                 },
-                Delivery::ToClient { client, bytes } => send_bounded(&listen, bytes, Some(*client)).await,
+                Delivery::ToClient { client, bytes } => {
+                    batch
+                        .send(|| listen.try_send_to(bytes, *client).map(drop), || listen.writable())
+                        .await
+                }
             };
             match sent {
                 Ok(()) => {}
@@ -195,40 +208,10 @@ async fn read_upstream(
     }
 }
 
-/// Sends `bytes` (to `to`, or the connected peer), waiting at most
-/// [`WRITABLE_WAIT`] for room: tokio reports a new socket writable only
-/// once its reactor has looked.
-async fn send_bounded(socket: &UdpSocket, bytes: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
-    let try_send = || match to {
-        Some(to) => socket.try_send_to(bytes, to).map(drop),
-        None => socket.try_send(bytes).map(drop),
-    };
-    match try_send() {
-        Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-            match tokio::time::timeout(WRITABLE_WAIT, socket.writable()).await {
-                Ok(Ok(())) => try_send(),
-                Ok(Err(e)) => Err(e),
-                Err(_) => Err(io::ErrorKind::WouldBlock.into()),
-            }
-        }
-        other => other,
-    }
-}
-
 async fn sleep_until(at: Option<Instant>) {
     match at {
         Some(at) => tokio::time::sleep_until(at).await,
         None => std::future::pending().await,
-    }
-}
-
-/// The instant of relay time `t_s`; not a number is now, too far is never.
-fn instant_at(start: Instant, t_s: f64) -> Instant {
-    let far = Duration::from_secs(365 * 24 * 3600);
-    match Duration::try_from_secs_f64(t_s) {
-        Ok(d) => start.checked_add(d).unwrap_or(start + far),
-        Err(_) if t_s > 0.0 => start + far,
-        Err(_) => start,
     }
 }
 
