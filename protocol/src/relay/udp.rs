@@ -6,7 +6,9 @@
 //! counted when the relay is behind). The task never waits on a send for
 //! longer than [`WRITABLE_WAIT`] per batch of released packets: a full
 //! socket buffer drops the packet and counts it, and once a wait has run
-//! out the rest of the batch is not waited for again.
+//! out the rest of the batch is not waited for again. Client packets,
+//! upstream packets and the sweep for idle mappings take turns, so a flood
+//! from clients cannot starve the other two.
 //!
 //! [`WRITABLE_WAIT`]: crate::netem::socket::WRITABLE_WAIT
 
@@ -78,13 +80,14 @@ pub async fn run(
         ..RunReport::default()
     };
     let mut buf = vec![0u8; MAX_DATAGRAM];
-    let mut sweep = tokio::time::interval(SWEEP_PERIOD);
+    let mut next_sweep = start + SWEEP_PERIOD;
     let mut due = Vec::new();
     tokio::pin!(shutdown);
     loop {
         let wake = relay.next_due_s().map(|t| instant_at(start, t));
+        // Not biased: tokio polls the branches in a random order, so the
+        // inbox gets its turn however busy the listening socket is.
         tokio::select! {
-            biased;
             () = &mut shutdown => break,
             received = listen.recv_from(&mut buf) => match received {
                 Ok((n, client)) => {
@@ -110,12 +113,17 @@ pub async fn run(
                 relay.from_upstream(now_s(), client, bytes);
             }
             () = sleep_until(wake) => {}
-            _ = sweep.tick() => {
-                for client in relay.expire(now_s()) {
-                    tracing::info!(%client, "mapping expired");
-                    sockets.remove(&client);
-                }
+            () = tokio::time::sleep_until(next_sweep) => {}
+        }
+        // Checked on every turn, not only when the sweep's timer wins the
+        // select: a steady stream of packets cannot keep mappings alive
+        // past their idle timeout.
+        if Instant::now() >= next_sweep {
+            for client in relay.expire(now_s()) {
+                tracing::info!(%client, "mapping expired");
+                sockets.remove(&client);
             }
+            next_sweep = Instant::now() + SWEEP_PERIOD;
         }
         relay.deliver(now_s(), &mut due);
         let mut batch = SendBatch::default();
