@@ -17,6 +17,10 @@
 //!   socket is still full the packet is dropped and counted
 //!   ([`ImpairmentStats::send_dropped`]), as a full buffer loses packets on
 //!   a real link too, and the rest of that batch is not waited for again.
+//!   When the socket is dropped, the task sends what falls due within
+//!   [`CLOSE_GRACE`] (the endpoint's last `CONNECTION_CLOSE` among it) and
+//!   then ends, dropping what a long delay or a slow rate still holds, so
+//!   neither the task nor the real socket outlives the endpoint for longer.
 //! - **Ingress** (`poll_recv`): everything the real socket holds is read
 //!   (GRO batches split at their `stride`), offered to the ingress model with
 //!   its [`RecvMeta`], and what is due is handed to quinn; when nothing is
@@ -253,8 +257,8 @@ impl fmt::Debug for ImpairedSocket {
 
 impl Drop for ImpairedSocket {
     fn drop(&mut self) {
-        // The egress task sends what is still queued (the endpoint's last
-        // CONNECTION_CLOSE among it), then ends.
+        // The egress task sends what falls due within CLOSE_GRACE (the
+        // endpoint's last CONNECTION_CLOSE among it), then ends.
         if let Some(egress) = &self.shared.egress {
             egress.closing.store(true, Ordering::Release);
             egress.wake.notify_one();
@@ -423,6 +427,11 @@ const MAX_READS_PER_POLL: usize = 16;
 /// Longest a batch of sends (the egress task's, or the relay's) waits for
 /// a full socket to become writable before it drops the packet.
 pub const WRITABLE_WAIT: Duration = Duration::from_millis(2);
+/// How long the egress task goes on sending after the socket is dropped:
+/// long enough for a `CONNECTION_CLOSE` behind the usual delays, short
+/// enough that a `delay 10s` or a slow `rate` does not keep the task and
+/// the real socket alive long after the endpoint.
+pub const CLOSE_GRACE: Duration = Duration::from_secs(1);
 /// Wait before retrying when the clock and the model disagree on "due".
 const RETRY: Duration = Duration::from_millis(1);
 /// Seed streams of the two directions.
@@ -575,7 +584,12 @@ async fn send_due(shared: Arc<Shared>, inner: Arc<dyn AsyncUdpSocket>) {
     };
     let mut poller = inner.clone().create_io_poller();
     let mut due = Vec::new();
+    // Once the socket is dropped: when the task ends at the latest.
+    let mut close_by: Option<Instant> = None;
     loop {
+        if close_by.is_none() && egress.closing.load(Ordering::Acquire) {
+            close_by = Some(Instant::now() + CLOSE_GRACE);
+        }
         let now_s = shared.now_s();
         let next = {
             let mut model = lock(&egress.model);
@@ -611,16 +625,23 @@ async fn send_due(shared: Arc<Shared>, inner: Arc<dyn AsyncUdpSocket>) {
                 }
             }
         }
-        match next {
-            Some(t) => {
-                let deadline = shared.at(t).max(Instant::now());
-                tokio::select! {
-                    _ = tokio::time::sleep_until(deadline) => {}
-                    _ = egress.wake.notified() => {}
-                }
+        let deadline = match (next, close_by) {
+            (None, None) => {
+                egress.wake.notified().await;
+                continue;
             }
-            None if egress.closing.load(Ordering::Acquire) => return,
-            None => egress.wake.notified().await,
+            // Closed, and nothing more is due before the grace ran out:
+            // what the model still holds is dropped with it.
+            (None, Some(_)) => return,
+            (Some(_), Some(by)) if Instant::now() >= by => return,
+            (Some(t), by) => {
+                let at = shared.at(t).max(Instant::now());
+                by.map_or(at, |by| at.min(by))
+            }
+        };
+        tokio::select! {
+            _ = tokio::time::sleep_until(deadline) => {}
+            _ = egress.wake.notified() => {}
         }
     }
 }
@@ -700,6 +721,46 @@ mod tests {
             )
             .await;
         assert!(sent.is_ok(), "{sent:?}");
+    }
+
+    /// A dropped socket's egress task ends within CLOSE_GRACE although its
+    /// model holds a packet for 10 s, and the real port is freed with it.
+    #[tokio::test]
+    async fn a_dropped_socket_frees_its_port_without_waiting_out_a_long_delay() {
+        let impairment = LinkImpairment {
+            egress: "delay 10s".parse().unwrap(),
+            ingress: NetemSpec::none(),
+            seed: 1,
+        };
+        let real = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = real.local_addr().unwrap();
+        let (socket, stats) = ImpairedSocket::new(real, &impairment).unwrap();
+        socket
+            .try_send(&Transmit {
+                destination: addr,
+                ecn: None,
+                contents: &[1; 100],
+                segment_size: None,
+                src_ip: None,
+            })
+            .unwrap();
+        drop(socket);
+        let dropped = Instant::now();
+        let limit = CLOSE_GRACE + Duration::from_secs(4);
+        while std::net::UdpSocket::bind(addr).is_err() {
+            assert!(
+                dropped.elapsed() < limit,
+                "{addr} still bound {limit:?} after its socket was dropped: {}",
+                stats.stats()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let egress = stats.stats().egress.unwrap();
+        assert_eq!(
+            (egress.offered, egress.delivered),
+            (1, 0),
+            "the held packet was dropped"
+        );
     }
 
     #[test]
