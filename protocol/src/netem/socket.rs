@@ -25,7 +25,8 @@
 //!   (GRO batches split at their `stride`), offered to the ingress model with
 //!   its [`RecvMeta`], and what is due is handed to quinn; when nothing is
 //!   due a stored [`Sleep`] is armed for the next due time, so the endpoint
-//!   driver is woken then.
+//!   driver is woken then; if that time has already come (the clock moved on
+//!   while the socket was read), the packet is handed over at once.
 //!
 //! Model time is seconds since the socket was made, on the tokio clock (so
 //! a paused tokio clock pauses the link too). A direction whose spec is
@@ -351,47 +352,39 @@ impl AsyncUdpSocket for ImpairedSocket {
             }
         }
 
-        // Then what is due goes to quinn, one datagram per buffer.
-        let mut filled = 0;
-        let room = bufs.len().min(meta.len());
-        while filled < room {
-            let Some(packet) = state.model.dequeue(now_s) else {
-                break;
-            };
-            let buf = &mut bufs[filled];
-            let Some(dst) = buf.get_mut(..packet.data.len()) else {
-                self.shared.recv_oversized.fetch_add(1, Ordering::Relaxed);
-                continue;
-            };
-            dst.copy_from_slice(&packet.data);
-            meta[filled] = RecvMeta {
-                addr: packet.addr,
-                len: packet.data.len(),
-                stride: packet.data.len(),
-                ecn: packet.ecn,
-                dst_ip: packet.dst_ip,
-            };
-            filled += 1;
-        }
-        if filled > 0 {
-            return Poll::Ready(Ok(filled));
-        }
-        if !drained {
-            // A flood: come back for the rest after quinn has had its turn.
-            cx.waker().wake_by_ref();
-            return Poll::Pending;
-        }
-        // The real socket will wake us for new datagrams; the timer for
-        // the next one the model holds.
-        if let Some(due) = state.model.next_due_s() {
-            state.timer.as_mut().reset(self.shared.at(due));
-            if state.timer.as_mut().poll(cx).is_ready() {
-                // Due by the clock but not by the model (rounding): retry
-                // in a tick rather than spin.
-                state.timer.as_mut().reset(Instant::now() + RETRY);
-                let _ = state.timer.as_mut().poll(cx);
+        // Then what is due goes to quinn: now (reading the socket took
+        // time), and once more at the next due time if the clock has reached
+        // it meanwhile, so that a due packet never waits for a timer.
+        let mut now_s = self.shared.now_s();
+        for _ in 0..2 {
+            let filled = deliver_due(&mut state.model, now_s, bufs, meta, &self.shared.recv_oversized);
+            if filled > 0 {
+                return Poll::Ready(Ok(filled));
             }
+            if !drained {
+                // A flood: come back for the rest after quinn has had its turn.
+                cx.waker().wake_by_ref();
+                return Poll::Pending;
+            }
+            // The real socket will wake us for new datagrams; the timer for
+            // the next one the model holds.
+            let Some(due) = state.model.next_due_s() else {
+                return Poll::Pending;
+            };
+            let at = self.shared.at(due);
+            if at > Instant::now() {
+                state.timer.as_mut().reset(at);
+                if state.timer.as_mut().poll(cx).is_pending() {
+                    return Poll::Pending;
+                }
+            }
+            // Due by the clock: deliver now rather than a timer tick later.
+            now_s = due.max(self.shared.now_s());
         }
+        // The model named a due time and then released nothing at it, which
+        // `next_due_s` promises not to do: retry in a tick rather than spin.
+        state.timer.as_mut().reset(Instant::now() + RETRY);
+        let _ = state.timer.as_mut().poll(cx);
         Poll::Pending
     }
 
@@ -432,7 +425,8 @@ pub const WRITABLE_WAIT: Duration = Duration::from_millis(2);
 /// enough that a `delay 10s` or a slow `rate` does not keep the task and
 /// the real socket alive long after the endpoint.
 pub const CLOSE_GRACE: Duration = Duration::from_secs(1);
-/// Wait before retrying when the clock and the model disagree on "due".
+/// Wait before retrying if the model does not release a packet at the
+/// time it said it was due (it should never happen).
 const RETRY: Duration = Duration::from_millis(1);
 /// Seed streams of the two directions.
 const EGRESS_STREAM: u64 = 0;
@@ -644,6 +638,39 @@ async fn send_due(shared: Arc<Shared>, inner: Arc<dyn AsyncUdpSocket>) {
             _ = egress.wake.notified() => {}
         }
     }
+}
+
+/// Hands what `model` has due at `now_s` to quinn, one datagram per
+/// buffer, and says how many; a datagram larger than its buffer is dropped
+/// and counted in `oversized`.
+fn deliver_due(
+    model: &mut Netem<Incoming>,
+    now_s: f64,
+    bufs: &mut [IoSliceMut<'_>],
+    meta: &mut [RecvMeta],
+    oversized: &AtomicU64,
+) -> usize {
+    let mut filled = 0;
+    let room = bufs.len().min(meta.len());
+    while filled < room {
+        let Some(packet) = model.dequeue(now_s) else {
+            break;
+        };
+        let Some(dst) = bufs[filled].get_mut(..packet.data.len()) else {
+            oversized.fetch_add(1, Ordering::Relaxed);
+            continue;
+        };
+        dst.copy_from_slice(&packet.data);
+        meta[filled] = RecvMeta {
+            addr: packet.addr,
+            len: packet.data.len(),
+            stride: packet.data.len(),
+            ecn: packet.ecn,
+            dst_ip: packet.dst_ip,
+        };
+        filled += 1;
+    }
+    filled
 }
 
 /// The datagrams of a receive buffer: one, or a GRO batch cut every
