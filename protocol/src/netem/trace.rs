@@ -1,13 +1,15 @@
 //! Trace replay: per-packet delay and loss from a measured path (ours, not
 //! netem's).
 //!
-//! A trace is a CSV file with the header `t_s,delay_ms,loss`. At time `t`
-//! since the link's first packet, the link has the delay and loss probability
-//! of the last row with `t_s <= t` (the first row before it starts). Past the
-//! end the last row holds, or with `loop` the trace starts again; the last row
-//! then lasts as long as the gap before it, so an evenly sampled log (a ping
-//! every second) loops without a seam. `loss` is a probability from 0 to 1, so
-//! a ping log's 0/1 per probe works as is.
+//! A trace is a CSV file with the header `t_s,delay_ms,loss`. Its time counts
+//! from its first row, whatever that row's `t_s` (0, or a Unix time from a
+//! log): at time `t` since the link's first packet, the link has the delay and
+//! loss probability of the last row with `t_s - first_t_s <= t`, so the first
+//! row applies at once. Past the end the last row holds, or with `loop` the
+//! trace starts again; the last row then lasts as long as the gap before it,
+//! so an evenly sampled log (a ping every second) loops without a seam and
+//! its period is `last_t_s - first_t_s` plus that gap. `loss` is a
+//! probability from 0 to 1, so a ping log's 0/1 per probe works as is.
 
 use std::path::Path;
 
@@ -23,7 +25,7 @@ pub struct Trace {
 /// One row, in the units the model uses.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Row {
-    /// When the row starts (s).
+    /// When the row starts (s), counted from the first row's `t_s`.
     pub(crate) t_s: f64,
     /// One-way delay (s).
     pub(crate) delay_s: f64,
@@ -100,8 +102,11 @@ impl Trace {
             }
             rows.push(row);
         }
-        if rows.is_empty() {
+        let Some(origin_s) = rows.first().map(|r| r.t_s) else {
             return Err(TraceError::Empty { file: file() });
+        };
+        for row in &mut rows {
+            row.t_s -= origin_s;
         }
         Ok(Trace { rows })
     }
@@ -128,16 +133,14 @@ impl Trace {
 
     /// The row in force `t_s` seconds after the first packet.
     pub(crate) fn at(&self, t_s: f64, looped: bool) -> Option<Row> {
-        let (first, last) = (self.rows.first()?, self.rows.last()?);
+        // Rows start at 0 and strictly increase in t_s (made so in parse),
+        // so the period below is positive and the first row covers t = 0.
+        let last = self.rows.last()?;
         let mut t = t_s.max(0.0);
         if looped && let Some(before_last) = self.rows.len().checked_sub(2).and_then(|k| self.rows.get(k)) {
             let period = last.t_s + (last.t_s - before_last.t_s);
             t %= period;
         }
-        if t < first.t_s {
-            return Some(*first);
-        }
-        // Rows are strictly increasing in t_s (checked in parse).
         let k = self.rows.partition_point(|r| r.t_s <= t);
         self.rows.get(k.saturating_sub(1)).copied()
     }
@@ -240,21 +243,57 @@ mod tests {
 
     #[test]
     fn lookup_holds_or_loops() {
-        let t = trace("t_s,delay_ms,loss\n1,10,0\n2,20,0\n3,30,0.5\n");
+        let t = trace("t_s,delay_ms,loss\n0,10,0\n1,20,0\n2,30,0.5\n");
         let delay = |s: f64, looped: bool| t.at(s, looped).unwrap().delay_s * 1000.0;
-        assert_eq!(delay(0.0, false), 10.0, "before the first row, the first row");
-        assert_eq!(delay(1.0, false), 10.0);
-        assert_eq!(delay(1.999, false), 10.0);
-        assert_eq!(delay(2.0, false), 20.0);
-        assert_eq!(delay(3.5, false), 30.0);
+        assert_eq!(delay(0.0, false), 10.0);
+        assert_eq!(delay(-1.0, false), 10.0, "before the first packet, the first row");
+        assert_eq!(delay(0.999, false), 10.0);
+        assert_eq!(delay(1.0, false), 20.0);
+        assert_eq!(delay(2.5, false), 30.0);
         assert_eq!(delay(100.0, false), 30.0, "past the end the last row holds");
-        // Period 3 + (3 - 2) = 4 s.
-        assert_eq!(delay(3.5, true), 30.0);
-        assert_eq!(delay(4.5, true), 10.0);
-        assert_eq!(delay(6.0, true), 20.0);
-        assert_eq!(delay(7.2, true), 30.0);
+        // Period 2 + (2 - 1) = 3 s.
+        assert_eq!(delay(2.5, true), 30.0);
+        assert_eq!(delay(3.5, true), 10.0);
+        assert_eq!(delay(4.0, true), 20.0);
+        assert_eq!(delay(5.2, true), 30.0);
         let one = trace("t_s,delay_ms,loss\n0,5,0\n");
         assert_eq!(one.at(1e6, true).unwrap().delay_s, 0.005);
+    }
+
+    /// A log with absolute timestamps (here Unix time, or a capture that
+    /// starts at 5 s) replays exactly as the same rows from 0: its first
+    /// row applies at once, and its loop period is its span plus its last
+    /// gap, not its first t_s plus those.
+    #[test]
+    fn time_counts_from_the_first_row() {
+        let rows = ["10,0", "20,0", "30,0.5"];
+        let at = |t0: f64| {
+            let text: String = rows
+                .iter()
+                .enumerate()
+                .map(|(k, r)| format!("{},{r}\n", t0 + k as f64))
+                .collect();
+            trace(&format!("t_s,delay_ms,loss\n{text}"))
+        };
+        let zero = at(0.0);
+        for t0 in [5.0, 1_700_000_000.0] {
+            let shifted = at(t0);
+            assert_eq!(shifted, zero, "first t_s {t0}: rows are counted from the first");
+            for k in 0..100 {
+                let s = f64::from(k) * 0.137;
+                for looped in [false, true] {
+                    assert_eq!(
+                        shifted.at(s, looped),
+                        zero.at(s, looped),
+                        "t0 {t0}, t {s}, loop {looped}"
+                    );
+                }
+            }
+            let delay = |s: f64, looped: bool| shifted.at(s, looped).unwrap().delay_s * 1000.0;
+            assert_eq!(delay(0.0, false), 10.0, "the first row at the first packet");
+            assert_eq!(delay(1.0, false), 20.0);
+            assert_eq!(delay(3.0, true), 10.0, "the loop's period is 3 s");
+        }
     }
 
     #[test]
