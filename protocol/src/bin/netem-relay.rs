@@ -99,13 +99,12 @@ fn run(args: &Args, config: RelayConfig) -> anyhow::Result<()> {
             .with_context(|| format!("cannot bind UDP {}", args.listen))?;
         let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .context("cannot wait for SIGTERM")?;
-        let shown = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
         let bound = listen.local_addr().unwrap_or(args.listen);
         tracing::info!(
             listen = %bound,
             upstream = %args.upstream,
-            up = %shown(&config.up),
-            down = %shown(&config.down),
+            up = %config.up,
+            down = %config.down,
             seed = config.seed,
             "relaying"
         );
