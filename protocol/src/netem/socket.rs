@@ -97,6 +97,18 @@ impl LinkImpairment {
     pub fn is_none(&self) -> bool {
         self.egress.is_none() && self.ingress.is_none()
     }
+
+    /// The seed of the egress model, derived from [`LinkImpairment::seed`]
+    /// (a model of the same spec with this seed draws what the socket's
+    /// does, as the lab's simulated link mode needs).
+    pub fn egress_seed(&self) -> u64 {
+        derive_seed(self.seed, EGRESS_STREAM)
+    }
+
+    /// The seed of the ingress model, derived from [`LinkImpairment::seed`].
+    pub fn ingress_seed(&self) -> u64 {
+        derive_seed(self.seed, INGRESS_STREAM)
+    }
 }
 
 /// Counts of an impaired socket, each direction's from its model.
@@ -190,16 +202,13 @@ impl ImpairedSocket {
             unread_trace(spec)?;
         }
         let egress = (!impairment.egress.is_none()).then(|| Egress {
-            model: Mutex::new(Netem::new(
-                &impairment.egress,
-                derive_seed(impairment.seed, EGRESS_STREAM),
-            )),
+            model: Mutex::new(Netem::new(&impairment.egress, impairment.egress_seed())),
             wake: Notify::new(),
             closing: AtomicBool::new(false),
         });
         let ingress = (!impairment.ingress.is_none()).then(|| {
             Mutex::new(Ingress {
-                model: Netem::new(&impairment.ingress, derive_seed(impairment.seed, INGRESS_STREAM)),
+                model: Netem::new(&impairment.ingress, impairment.ingress_seed()),
                 timer: Box::pin(tokio::time::sleep(Duration::ZERO)),
                 slots: vec![0; SLOTS * SLOT_BYTES],
                 metas: [RecvMeta::default(); SLOTS],
@@ -800,6 +809,11 @@ mod tests {
         assert_eq!((&robot.egress, &robot.ingress), (&down, &up));
         assert!(LinkImpairment::none().is_none());
         assert!(!op.is_none());
+        assert_eq!(
+            (op.egress_seed(), op.ingress_seed()),
+            (derive_seed(1, 0), derive_seed(1, 1))
+        );
+        assert_ne!(op.egress_seed(), op.ingress_seed());
     }
 
     #[test]
