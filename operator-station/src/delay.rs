@@ -11,7 +11,9 @@
 //!   information. τ is the larger of the smoothed round trip and the age of
 //!   the newest feedback, so a silent link slows the robot too.
 //! - **Force gain**: K_b is scaled by `min(1, reference_rtt_s / τ)`, which
-//!   keeps the force loop's gain × delay product from growing with τ.
+//!   keeps the force loop's gain × delay product from growing with τ. Here
+//!   τ is the smoothed round trip alone: a silent link already fades the
+//!   torque to zero (`HapticConfig::fade_s`).
 
 use serde::Serialize;
 

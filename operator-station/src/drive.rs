@@ -13,7 +13,6 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use nalgebra::Vector2;
 use teleop_protocol::codec;
 use teleop_protocol::netem::{ImpairmentHandle, LinkImpairment};
 use teleop_protocol::operator_to_robot::{self as up, Hello, Ping};
@@ -25,7 +24,7 @@ use tracing::Instrument;
 
 use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
-use crate::input::{Action, InputSource, Stick, View};
+use crate::input::{Action, InputSource, Stick};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
 use teleop_protocol::micros;
 
@@ -365,11 +364,7 @@ fn gpp_loop(mut g: GppLoop) {
         let (torque, view) = {
             let mut link = lock(&g.link);
             let torque = link.torque(now_s);
-            let view = View {
-                pose: link.pose(),
-                torque: Vector2::from(torque.tau),
-                k_m: link.gpp().k_m,
-            };
+            let view = link.view(&torque);
             (torque, view)
         };
         g.haptic.render(&torque);

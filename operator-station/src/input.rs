@@ -45,6 +45,11 @@ pub struct Sample {
 pub struct View {
     /// The robot's newest odometry pose, from its feedback.
     pub pose: Option<Isometry2<f64>>,
+    /// When the robot sent that feedback, on the robot's clock (s): the
+    /// moment the pose (and a camera picture with it) is of.
+    pub pose_time_s: Option<f64>,
+    /// The newest F_b the robot sent (N, robot frame).
+    pub force: Vector2<f64>,
     /// τ_b the motors push the stick with now (robot frame, stick units).
     pub torque: Vector2<f64>,
     /// The GPP's K_m (m/s per unit stick).
@@ -89,6 +94,9 @@ pub enum InputError {
     /// The route's scenario does not load.
     #[error(transparent)]
     Scenario(#[from] sim_robot::scenario::ScenarioError),
+    /// The operator model needs a world to look at.
+    #[error("`{0}` needs a scenario to see and a route to follow: use `{0}:SCENARIO.toml`")]
+    ModelWithoutScenario(String),
     /// The operator model's profile is not known.
     #[error(transparent)]
     Human(#[from] sim_robot::human::UnknownHuman),
@@ -286,10 +294,11 @@ impl InputSource for RouteInput {
 
 /// The operator model of `sim-robot` ([`HumanOperator`]) at the stick:
 /// it sees through a camera rendered from the scenario's world at the pose
-/// of the newest feedback (so the picture is as late as the feedback, plus
-/// the profile's video latency), feels τ_b, and follows the scenario's route.
-/// The world is the simulator's ground truth and the pose the robot's
-/// odometry, so the picture drifts with the odometry, as a camera would not.
+/// and robot time of the newest feedback (so the picture is as late as the
+/// feedback, plus the profile's video latency, and moving obstacles are
+/// where they were then), feels τ_b, and follows the scenario's route. The
+/// world is the simulator's ground truth and the pose the robot's odometry,
+/// so the picture drifts with the odometry, as a camera would not.
 pub struct ModelInput {
     name: String,
     human: HumanOperator,
@@ -324,10 +333,10 @@ impl InputSource for ModelInput {
 
     fn sample(&mut self, now_s: f64, view: &View) -> Sample {
         let profile = *self.human.profile();
-        if let Some(pose) = &view.pose
+        if let (Some(pose), Some(taken_s)) = (&view.pose, view.pose_time_s)
             && now_s >= self.next_frame_s
         {
-            let frame = self.camera.capture(&self.world, pose, now_s);
+            let frame = self.camera.capture(&self.world, pose, taken_s);
             self.human.show(frame, now_s + profile.video_latency_s);
             self.next_frame_s = now_s + 1.0 / profile.frame_rate_hz.max(1e-3);
         }
@@ -356,7 +365,7 @@ pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSour
                 Ok(Box::new(ModelInput::new(&scenario, profile, scenario.seed)))
             }
             (None, Some(s)) => Ok(Box::new(ModelInput::new(s, profile, s.seed))),
-            (None, None) => Err(InputError::Unknown(spec.to_owned())),
+            (None, None) => Err(InputError::ModelWithoutScenario(spec.to_owned())),
         };
     }
     if spec == "keyboard" {

@@ -13,7 +13,7 @@ use teleop_protocol::{Role, micros};
 use crate::delay::{DelayShaping, RttEstimate};
 use crate::gpp::{GppGains, setpoint};
 use crate::haptics::{Saturation, torque};
-use crate::input::Stick;
+use crate::input::{Stick, View};
 
 /// How the robot's force becomes joystick torque, and when it fades.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -321,6 +321,18 @@ impl Link {
         self.last
             .as_ref()
             .map(|(f, _)| Isometry2::new(Vector2::new(f.pose[0], f.pose[1]), f.pose[2]))
+    }
+
+    /// What an input source sees with `torque` on the stick.
+    pub fn view(&self, torque: &Torque) -> View {
+        let newest = self.last.as_ref().map(|(f, _)| f);
+        View {
+            pose: self.pose(),
+            pose_time_s: newest.map(|f| f.robot_time_us as f64 * 1e-6),
+            force: newest.map_or(Vector2::zeros(), |f| Vector2::from(f.force)),
+            torque: Vector2::from(torque.tau),
+            k_m: self.gpp.k_m,
+        }
     }
 
     /// The torque to render at `now_s` (eq 4–5), faded as feedback ages.

@@ -18,7 +18,7 @@
 //! - stops at the servo's acceleration limit when a gentler brake is
 //!   configured.
 
-use nalgebra::{Isometry2, Point2};
+use nalgebra::{Isometry2, Point2, Vector2};
 use robot_daemon::core::profile::Profile;
 use robot_daemon::core::servo::DriveCommand;
 use robot_daemon::core::session::{Rejection, SessionId};
@@ -1008,6 +1008,37 @@ fn pushing_at_a_wall_never_touches_it() {
         }
     }
     assert!(contacts.is_empty(), "the robot hit the wall:\n{}", contacts.join("\n"));
+}
+
+/// The research setting for the seed's Fig. 18: with autonomous avoidance
+/// off the operator still feels the wall (F_b in every feedback) but the
+/// robot does what it is told, into the wall; with it on, the same push
+/// never touches it. Protects both halves: the switch must not leak into
+/// the default, and "off" must really be off.
+#[test]
+fn without_autonomous_avoidance_the_wall_is_felt_but_not_avoided() {
+    let mut felt = 0.0f64;
+    let mut rig = Rig::with_config(
+        wall_ahead(),
+        SupervisorConfig {
+            autonomous_avoidance: false,
+            ..config()
+        },
+    );
+    let mut touched = false;
+    for _ in 0..300 {
+        rig.step(Some([0.3, 0.0]));
+        felt = felt.max(Vector2::from(rig.sup.feedback(rig.now()).force).norm());
+        touched |= rig.clearance() <= 0.0;
+    }
+    assert!(touched, "with avoidance off the robot still kept off the wall");
+    assert!(felt > 1.0, "the wall was not fed back: peak |F_b| {felt:.2} N");
+
+    let mut rig = Rig::new(wall_ahead());
+    for _ in 0..300 {
+        rig.step(Some([0.3, 0.0]));
+        assert!(rig.clearance() > 0.0, "with avoidance on the robot touched the wall");
+    }
 }
 
 // 8. Shutdown ---------------------------------------------------------------

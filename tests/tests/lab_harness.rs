@@ -80,8 +80,10 @@ fn the_remedy_changes_nothing_without_delay() {
 }
 
 #[test]
-fn at_600_ms_the_remedy_cuts_collisions_and_force_ringing() {
-    // The README's claim, on three seeds of the steady operator.
+fn at_600_ms_the_remedy_cuts_collisions_and_force_swings() {
+    // The README's claim, on three seeds of the steady operator. F_b's
+    // swings are counted rather than τ_b's: the remedy lowers K_b, which
+    // would shrink τ_b's swings by construction.
     let mut sums = [[0.0f64; 2]; 2];
     for seed in 1..=3 {
         for (i, remedy) in [false, true].into_iter().enumerate() {
@@ -89,28 +91,40 @@ fn at_600_ms_the_remedy_cuts_collisions_and_force_ringing() {
                 .expect("runs")
                 .metrics;
             sums[i][0] += m.collisions as f64;
-            sums[i][1] += m.torque_reversals_per_min;
+            sums[i][1] += m.force_reversals_per_min;
         }
     }
-    let [[hits_off, ring_off], [hits_on, ring_on]] = sums;
+    let [[hits_off, swings_off], [hits_on, swings_on]] = sums;
     assert!(
         hits_on < hits_off,
         "contacts with the remedy {hits_on}, without {hits_off}"
     );
     assert!(
-        ring_on < ring_off,
-        "τ_b reversals with the remedy {ring_on}, without {ring_off}"
+        swings_on < swings_off,
+        "F_b reversals with the remedy {swings_on}, without {swings_off}"
     );
 }
 
 #[test]
 fn without_autonomy_the_robot_goes_where_it_is_pushed() {
-    // The operator who sees nothing but the camera and feels nothing still
-    // drives: the run reaches the goal, with the force never felt.
-    let m = run(&spec(Condition::Vision, 0.0, 1, false)).expect("runs").metrics;
-    assert!(m.reached_goal, "{m:?}");
-    assert_eq!(m.peak_torque, 0.0);
-    assert!(m.peak_force_n > 0.0, "F_b is still computed and sent: {m:?}");
+    // The same operator and seeds: with the camera alone the robot hits
+    // more than with the seed's whole system, F_b is still computed and
+    // sent, and the stick feels none of it.
+    let (mut alone, mut helped) = (0, 0);
+    for seed in 1..=3 {
+        let vision = run(&spec(Condition::Vision, 0.0, seed, false)).expect("runs").metrics;
+        assert_eq!(vision.peak_torque, 0.0);
+        assert!(vision.peak_force_n > 0.0, "F_b is still computed and sent: {vision:?}");
+        alone += vision.collisions;
+        helped += run(&spec(Condition::VisionForceAvoidance, 0.0, seed, false))
+            .expect("runs")
+            .metrics
+            .collisions;
+    }
+    assert!(
+        alone > helped,
+        "contacts with the camera alone {alone}, with avoidance {helped}"
+    );
 }
 
 #[test]

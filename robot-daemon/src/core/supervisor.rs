@@ -605,12 +605,12 @@ impl Supervisor {
         self.repulsion = out
             .repulsions
             .iter()
-            .filter(|_| self.config.autonomous_avoidance)
+            .filter(|_| self.dap.is_autonomous())
             .fold((Vector2::zeros(), 0.0), |(drive, damping), r| {
                 (drive + self.pose.rotation * r.push, damping + r.damping)
             });
         self.force = out.feedback_force;
-        if out.fault.is_none() && self.config.autonomous_avoidance {
+        if out.fault.is_none() && self.dap.is_autonomous() {
             self.servo
                 .set_envelope(self.guard.envelope(&self.config.layout, &out.ranges));
         }

@@ -52,7 +52,8 @@ pub struct ServeConfig {
     pub method: Option<String>,
     /// `false` turns autonomous avoidance off: the obstacle force still goes
     /// to the operator but no longer pushes the robot, and the approach
-    /// guard is off. For experiments (the seed's Fig. 18) only [default: true].
+    /// guard is off. For experiments (the seed's Fig. 18) with the simulator
+    /// only; refused with any other backend [default: true].
     #[arg(long)]
     pub autonomous_avoidance: Option<bool>,
     /// No valid command for this long stops the robot (ms) [default: three
@@ -144,6 +145,13 @@ pub enum BackendChoice {
         /// Noise seed.
         seed: u64,
     },
+}
+
+impl BackendChoice {
+    /// Whether nothing real moves: experiment settings are refused otherwise.
+    pub fn is_simulated(&self) -> bool {
+        matches!(self, BackendChoice::Sim { .. })
+    }
 }
 
 /// A valid configuration.
@@ -320,6 +328,15 @@ impl ServeConfig {
             (None, None) => Some(SocketAddr::from(([0, 0, 0, 0], 4433))),
             (None, Some(_)) => None,
         };
+        let autonomous_avoidance = self.autonomous_avoidance.unwrap_or(true);
+        if !autonomous_avoidance && !backend.is_simulated() {
+            return Err(invalid(
+                "autonomous_avoidance",
+                "can be switched off only with the simulator backend: it is an experiment setting, and a real \
+                 base must avoid obstacles by itself"
+                    .into(),
+            ));
+        }
         Ok(ServeSettings {
             robot_name: self.robot_name.unwrap_or_else(|| "robot".into()),
             listen,
@@ -328,7 +345,7 @@ impl ServeConfig {
             backend,
             profile,
             method,
-            autonomous_avoidance: self.autonomous_avoidance.unwrap_or(true),
+            autonomous_avoidance,
             command_timeout_s,
             sonar_timeout_s,
             feedback_period_s: 1.0 / feedback_hz,

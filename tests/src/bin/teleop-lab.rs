@@ -235,9 +235,9 @@ fn main() -> Result<()> {
                     };
                     let run = experiments::traced(&spec)?;
                     let stem = format!(
-                        "fig18-path-{}-{:.0}ms",
+                        "fig18-path-{}-{}",
                         condition.name().replace('+', "-"),
-                        impairment.rtt_ms
+                        impairment.label.replace(' ', "")
                     );
                     files.push(experiments::write_trajectory(&grid.scenario, &run, &out, &stem)?);
                     if condition == Condition::VisionForceAvoidance && impairment == &grid.impairments[0] {
@@ -393,7 +393,7 @@ fn print_compare(rows: &[teleop_tests::lab::RunMetrics]) {
         println!(
             "{:<24} {:>6.0} {:>4} {:>5} {:>6} {:>8} {:>9} {:>8.1} {:>8.0} {:>10.1}",
             r.condition,
-            r.nominal_rtt_ms,
+            r.nominal_rtt_ms.unwrap_or(f64::NAN),
             r.seed,
             r.mode,
             r.reached_goal,
@@ -412,8 +412,8 @@ fn link(index: usize, text: &str) -> Result<Impairment> {
     let parse = |s: &str| teleop_protocol::netem::NetemSpec::load(s.trim()).with_context(|| format!("--link `{text}`"));
     let (up, down) = (parse(up)?, parse(down)?);
     Ok(Impairment {
-        label: text.trim().to_owned(),
-        rtt_ms: index as f64,
+        label: format!("#{index}: {}", text.trim()),
+        rtt_ms: None,
         up,
         down,
     })

@@ -72,7 +72,8 @@ pub struct SweepOutcome {
 }
 
 /// Runs `grid` and writes `runs.csv`, `runs.json`, `summary.csv`,
-/// `summary.json` and one chart per metric against the nominal RTT to `out`.
+/// `summary.json` and one chart per metric to `out`: against the nominal
+/// RTT where every impairment has one, else against the impairments' order.
 pub fn sweep(grid: &Grid, jobs: usize, out: &Path, prefix: &str) -> Result<SweepOutcome, LabError> {
     sweep::make_dir(out)?;
     let outcomes = sweep::run_all(&grid.specs(), jobs)?;
@@ -88,8 +89,14 @@ pub fn sweep(grid: &Grid, jobs: usize, out: &Path, prefix: &str) -> Result<Sweep
     sweep::write_json(&put("runs.json"), &runs)?;
     sweep::write_csv(&put("summary.csv"), &summary)?;
     sweep::write_json(&put("summary.json"), &summary)?;
+    let by_rtt = summary.iter().all(|g| g.nominal_rtt_ms.is_some());
+    let x_label = if by_rtt {
+        "added round trip (ms)"
+    } else {
+        "impairment (in the order given)"
+    };
     type Metric = fn(&GroupSummary) -> Option<f64>;
-    let charts: [(&str, &str, Metric); 6] = [
+    let charts: [(&str, &str, Metric); 7] = [
         ("collisions", "contacts per run (mean)", |g| Some(g.collisions_mean)),
         ("success", "runs reaching the goal (fraction)", |g| Some(g.success_rate)),
         ("time", "time to goal (s, median)", |g| g.time_to_goal_median_s),
@@ -100,12 +107,15 @@ pub fn sweep(grid: &Grid, jobs: usize, out: &Path, prefix: &str) -> Result<Sweep
         ("torque-reversals", "τ_b reversals per minute (median)", |g| {
             Some(g.torque_reversals_median_per_min)
         }),
+        ("force-reversals", "F_b reversals per minute (median)", |g| {
+            Some(g.force_reversals_median_per_min)
+        }),
     ];
     for (name, y_label, metric) in charts {
-        let series = series_by_condition(&summary, metric);
+        let series = series_by_condition(&summary, metric, by_rtt);
         let svg = plots::line_chart(
             &format!("{} — {}", grid.scenario.name, y_label),
-            "added round trip (ms)",
+            x_label,
             y_label,
             &series,
         )?;
@@ -114,22 +124,37 @@ pub fn sweep(grid: &Grid, jobs: usize, out: &Path, prefix: &str) -> Result<Sweep
     Ok(SweepOutcome { runs, summary, files })
 }
 
-/// One line per condition (and remedy), metric against nominal RTT.
-fn series_by_condition(summary: &[GroupSummary], metric: fn(&GroupSummary) -> Option<f64>) -> Vec<Series> {
+/// One line per condition (and remedy): `metric` against the nominal RTT,
+/// or against the impairments' order unless `by_rtt`.
+fn series_by_condition(
+    summary: &[GroupSummary],
+    metric: fn(&GroupSummary) -> Option<f64>,
+    by_rtt: bool,
+) -> Vec<Series> {
     let mut series: Vec<Series> = Vec::new();
+    let mut conditions: Vec<&str> = Vec::new();
     for g in summary {
+        let colour = conditions.iter().position(|c| *c == g.condition).unwrap_or_else(|| {
+            conditions.push(&g.condition);
+            conditions.len() - 1
+        });
         let name = if g.remedy {
             format!("{} + remedy", g.condition)
         } else {
             g.condition.clone()
         };
-        let point = (g.nominal_rtt_ms, metric(g).unwrap_or(f64::NAN));
+        let x = match g.nominal_rtt_ms {
+            Some(rtt) if by_rtt => rtt,
+            _ => g.impairment_order as f64,
+        };
+        let point = (x, metric(g).unwrap_or(f64::NAN));
         match series.iter_mut().find(|s| s.name == name) {
             Some(s) => s.points.push(point),
             None => series.push(Series {
                 name,
                 points: vec![point],
                 dashed: g.remedy,
+                colour,
             }),
         }
     }
@@ -174,11 +199,7 @@ pub fn write_trajectory(
     stem: &str,
 ) -> Result<PathBuf, LabError> {
     let m = &outcome.metrics;
-    let route: Vec<_> = {
-        let mut r = vec![scenario.start_pose().translation.vector.into()];
-        r.extend(scenario.operator.waypoints.iter().copied());
-        r
-    };
+    let route = super::route(scenario);
     let discs: Vec<_> = outcome
         .path
         .iter()

@@ -1,6 +1,9 @@
 //! Per-run metrics, computed from samples both link modes produce.
 
+use std::sync::{Arc, Mutex};
+
 use nalgebra::{Point2, Vector2};
+use operator_station::input::{InputSource, Sample, View};
 use serde::Serialize;
 use sim_robot::operator::distance_to_polyline;
 
@@ -17,8 +20,8 @@ pub struct RunMetrics {
     pub operator: String,
     /// Impairment label.
     pub impairment: String,
-    /// Nominal added round trip (ms).
-    pub nominal_rtt_ms: f64,
+    /// Nominal added round trip (ms), where the impairment has one.
+    pub nominal_rtt_ms: Option<f64>,
     /// Uplink impairment, netem syntax.
     pub up: String,
     /// Downlink impairment, netem syntax.
@@ -61,8 +64,13 @@ pub struct RunMetrics {
     pub commands_rejected: u64,
     /// Σ|Δτ_b| per second: how busy the stick's motors are.
     pub torque_variation_per_s: f64,
-    /// Reversals of τ_b (either axis, swings over 0.05) per minute: ringing.
+    /// Reversals of the smoothed τ_b (either axis, swings over 0.05) per
+    /// minute. Scales with K_b, which the remedy lowers.
     pub torque_reversals_per_min: f64,
+    /// Reversals of the smoothed F_b the operator station receives (either
+    /// axis, swings over 1 N) per minute: the force loop ringing, whatever
+    /// K_b is.
+    pub force_reversals_per_min: f64,
     /// Largest |τ_b|.
     pub peak_torque: f64,
     /// Largest |F_b| (N).
@@ -119,10 +127,12 @@ impl PathMetrics {
     }
 }
 
-/// Ringing of τ_b: total variation, and reversals of the smoothed torque
-/// with hysteresis. Fed once per GPP period (50 ms in the default profile).
-#[derive(Debug, Clone, Default)]
-pub struct TorqueMetrics {
+/// Ringing of a force signal (τ_b or F_b): total variation, and reversals
+/// of the smoothed signal with hysteresis. Fed once per GPP period (50 ms
+/// in the default profile).
+#[derive(Debug, Clone)]
+pub struct Ringing {
+    hysteresis: f64,
     last: Option<Vector2<f64>>,
     smoothed: Option<Vector2<f64>>,
     variation: f64,
@@ -131,11 +141,14 @@ pub struct TorqueMetrics {
     peak: f64,
 }
 
-/// Swings smaller than this do not count as reversals (stick units).
-const REVERSAL_HYSTERESIS: f64 = 0.05;
-/// The reversals are counted on τ_b smoothed with this gain per sample (a
-/// 0.2 s time constant at 50 ms): the swings of the operator's force loop
-/// (around 1 Hz), not the sonar's scan-to-scan noise (10 Hz).
+/// τ_b swings smaller than this do not count as reversals (stick units).
+pub const TORQUE_HYSTERESIS: f64 = 0.05;
+/// F_b swings smaller than this do not count (N): K_b = 0.05 makes it the
+/// same swing as [`TORQUE_HYSTERESIS`] at the default gain.
+pub const FORCE_HYSTERESIS_N: f64 = 1.0;
+/// The reversals are counted on the signal smoothed with this gain per
+/// sample (a 0.2 s time constant at 50 ms): the swings of the operator's
+/// force loop (around 1 Hz), not the sonar's scan-to-scan noise (10 Hz).
 const SMOOTHING: f64 = 0.2;
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -147,15 +160,16 @@ struct Swing {
 }
 
 impl Swing {
-    /// Feeds one value; true when it reverses the direction of travel.
-    fn feed(&mut self, v: f64) -> bool {
+    /// Feeds one value; true when it has come back more than `hysteresis`
+    /// from its extreme.
+    fn feed(&mut self, v: f64, hysteresis: f64) -> bool {
         let Some(extreme) = self.extreme else {
             self.extreme = Some(v);
             return false;
         };
         match self.rising {
             None => {
-                if (v - extreme).abs() > REVERSAL_HYSTERESIS {
+                if (v - extreme).abs() > hysteresis {
                     self.rising = Some(v > extreme);
                     self.extreme = Some(v);
                 }
@@ -165,7 +179,7 @@ impl Swing {
                 if (rising && v > extreme) || (!rising && v < extreme) {
                     self.extreme = Some(v);
                     false
-                } else if (v - extreme).abs() > REVERSAL_HYSTERESIS {
+                } else if (v - extreme).abs() > hysteresis {
                     self.rising = Some(!rising);
                     self.extreme = Some(v);
                     true
@@ -177,8 +191,21 @@ impl Swing {
     }
 }
 
-impl TorqueMetrics {
-    /// One rendered τ_b.
+impl Ringing {
+    /// Counting swings larger than `hysteresis`.
+    pub fn new(hysteresis: f64) -> Ringing {
+        Ringing {
+            hysteresis,
+            last: None,
+            smoothed: None,
+            variation: 0.0,
+            axes: [Swing::default(); 2],
+            reversals: 0,
+            peak: 0.0,
+        }
+    }
+
+    /// One sample.
     pub fn observe(&mut self, tau: Vector2<f64>) {
         if !(tau.x.is_finite() && tau.y.is_finite()) {
             return;
@@ -191,7 +218,7 @@ impl TorqueMetrics {
         let smoothed = self.smoothed.map_or(tau, |s| s + (tau - s) * SMOOTHING);
         self.smoothed = Some(smoothed);
         for (axis, swing) in self.axes.iter_mut().enumerate() {
-            if swing.feed(smoothed[axis]) {
+            if swing.feed(smoothed[axis], self.hysteresis) {
                 self.reversals += 1;
             }
         }
@@ -207,6 +234,70 @@ impl TorqueMetrics {
             self.reversals as f64 * 60.0 / duration_s,
             self.peak,
         )
+    }
+}
+
+/// What the operator side saw during a run, taken from the input's view
+/// every GPP period, the same way in both link modes.
+#[derive(Debug, Clone)]
+pub struct Observations {
+    /// τ_b on the stick.
+    pub torque: Ringing,
+    /// F_b as received.
+    pub force: Ringing,
+    /// When the operator let go at the goal (s, session clock).
+    pub finished_at_s: Option<f64>,
+    /// The robot time of the newest feedback then (s, robot clock).
+    pub finished_robot_s: Option<f64>,
+}
+
+impl Default for Observations {
+    fn default() -> Self {
+        Observations {
+            torque: Ringing::new(TORQUE_HYSTERESIS),
+            force: Ringing::new(FORCE_HYSTERESIS_N),
+            finished_at_s: None,
+            finished_robot_s: None,
+        }
+    }
+}
+
+/// An input source that records [`Observations`] as it passes samples on.
+pub struct Observed<I> {
+    inner: I,
+    seen: Arc<Mutex<Observations>>,
+}
+
+impl<I: InputSource> Observed<I> {
+    /// Wraps `inner`; read the observations through the returned handle.
+    pub fn new(inner: I) -> (Observed<I>, Arc<Mutex<Observations>>) {
+        let seen = Arc::new(Mutex::new(Observations::default()));
+        (
+            Observed {
+                inner,
+                seen: seen.clone(),
+            },
+            seen,
+        )
+    }
+}
+
+impl<I: InputSource> InputSource for Observed<I> {
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+
+    fn sample(&mut self, now_s: f64, view: &View) -> Sample {
+        let sample = self.inner.sample(now_s, view);
+        if let Ok(mut seen) = self.seen.lock() {
+            seen.torque.observe(view.torque);
+            seen.force.observe(view.force);
+            if sample.finished && seen.finished_at_s.is_none() {
+                seen.finished_at_s = Some(now_s);
+                seen.finished_robot_s = view.pose_time_s;
+            }
+        }
+        sample
     }
 }
 
@@ -238,7 +329,7 @@ mod tests {
 
     #[test]
     fn a_steady_push_does_not_ring_and_an_oscillation_does() {
-        let mut steady = TorqueMetrics::default();
+        let mut steady = Ringing::new(TORQUE_HYSTERESIS);
         for i in 0..100 {
             steady.observe(Vector2::new(-(i as f64 / 100.0).min(0.5), 0.0));
         }
@@ -246,7 +337,7 @@ mod tests {
         assert_eq!(reversals, 0.0);
         assert!((peak - 0.5).abs() < 1e-12);
         // ±0.3 swinging at 1 Hz (20 samples a period): two reversals a second.
-        let mut ringing = TorqueMetrics::default();
+        let mut ringing = Ringing::new(TORQUE_HYSTERESIS);
         for i in 0..200 {
             ringing.observe(Vector2::new(0.0, if (i / 10) % 2 == 0 { 0.3 } else { -0.3 }));
         }
@@ -254,13 +345,13 @@ mod tests {
         assert!((reversals - 120.0).abs() <= 12.0, "{reversals}");
         assert!((variation - 19.0 * 0.6 / 10.0).abs() < 1e-9);
         // Flipping every sample (10 Hz) is chatter: smoothed away.
-        let mut chatter = TorqueMetrics::default();
+        let mut chatter = Ringing::new(TORQUE_HYSTERESIS);
         for i in 0..200 {
             chatter.observe(Vector2::new(0.0, if i % 2 == 0 { 0.1 } else { -0.1 }));
         }
         assert_eq!(chatter.summary(10.0).1, 0.0);
         // Noise under the hysteresis is not ringing.
-        let mut noise = TorqueMetrics::default();
+        let mut noise = Ringing::new(TORQUE_HYSTERESIS);
         for i in 0..100 {
             noise.observe(Vector2::new(0.02 * (i % 2) as f64, 0.0));
         }

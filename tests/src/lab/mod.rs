@@ -98,8 +98,9 @@ impl FromStr for Condition {
 pub struct Impairment {
     /// A short label for tables and plots.
     pub label: String,
-    /// Nominal round trip added (ms), for the x axis of plots.
-    pub rtt_ms: f64,
+    /// Nominal round trip added (ms), for the x axis of plots; `None` for
+    /// an impairment given as a spec, which has no one number.
+    pub rtt_ms: Option<f64>,
     /// Operator to robot.
     pub up: NetemSpec,
     /// Robot to operator.
@@ -110,13 +111,14 @@ impl Impairment {
     /// A symmetric path of `rtt_ms` round trip: each way half of it, with a
     /// normal jitter of `jitter_frac` of that half and `loss_pct` random loss.
     pub fn round_trip(rtt_ms: f64, jitter_frac: f64, loss_pct: f64) -> Result<Impairment, LabError> {
-        let one_way = rtt_ms / 2.0;
+        // Whole microseconds: the spec's resolution, whatever the fraction.
+        let one_way_us = (rtt_ms * 500.0).round() as i64;
+        let jitter_us = (one_way_us as f64 * jitter_frac).round() as i64;
         let mut text = String::new();
-        if one_way > 0.0 {
-            let jitter = one_way * jitter_frac;
-            text.push_str(&format!("delay {one_way}ms"));
-            if jitter > 0.0 {
-                text.push_str(&format!(" {jitter}ms distribution normal"));
+        if one_way_us > 0 {
+            text.push_str(&format!("delay {one_way_us}us"));
+            if jitter_us > 0 {
+                text.push_str(&format!(" {jitter_us}us distribution normal"));
             }
         }
         if loss_pct > 0.0 {
@@ -124,12 +126,28 @@ impl Impairment {
         }
         let spec: NetemSpec = text.trim().parse().map_err(|e| LabError::Netem(format!("{e}")))?;
         Ok(Impairment {
-            label: format!("{rtt_ms:.0} ms"),
-            rtt_ms,
+            label: format!("{rtt_ms} ms"),
+            rtt_ms: Some(rtt_ms),
             up: spec.clone(),
             down: spec,
         })
     }
+}
+
+/// Slack on the goal tolerance for odometry drift (m): the operator model
+/// steers by the robot's odometry, the goal is judged on the truth.
+pub const GOAL_SLACK_M: f64 = 0.25;
+
+/// The operator's route for `scenario`: the start, then the waypoints.
+pub fn route(scenario: &Scenario) -> Vec<nalgebra::Point2<f64>> {
+    let mut route = vec![scenario.start_pose().translation.vector.into()];
+    route.extend(scenario.operator.waypoints.iter().copied());
+    route
+}
+
+/// Whether a run that ended `distance_m` from the goal reached it.
+pub fn reached(scenario: &Scenario, operator_finished: bool, distance_m: f64) -> bool {
+    operator_finished && distance_m <= scenario.operator.goal_tolerance_m + GOAL_SLACK_M
 }
 
 /// One closed-loop run to make.
@@ -151,6 +169,23 @@ pub struct RunSpec {
     pub time_limit_s: f64,
     /// Keep a row per GPP period (for Fig. 19 plots and trace files).
     pub trace: bool,
+}
+
+impl RunSpec {
+    /// The stick's force rendering: K_b as configured when the condition
+    /// feels the force, zero when it does not.
+    pub fn haptics(&self) -> operator_station::link::HapticConfig {
+        let defaults = operator_station::link::HapticConfig::default();
+        operator_station::link::HapticConfig {
+            k_b: if self.condition.force() { defaults.k_b } else { 0.0 },
+            ..defaults
+        }
+    }
+
+    /// The remedy's settings, if on.
+    pub fn delay_shaping(&self) -> Option<operator_station::delay::DelayShaping> {
+        self.remedy.then(operator_station::delay::DelayShaping::default)
+    }
 }
 
 /// A run could not be made.

@@ -29,6 +29,8 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Dashed instead of solid (e.g. the remedy's runs).
     pub dashed: bool,
+    /// Index into the palette: a condition keeps its colour, dashed or not.
+    pub colour: usize,
 }
 
 fn range(points: impl Iterator<Item = f64>, include_zero: bool) -> (f64, f64) {
@@ -72,8 +74,8 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(draw_err)?;
-        for (i, s) in series.iter().enumerate() {
-            let colour = COLOURS[i % COLOURS.len()];
+        for s in series {
+            let colour = COLOURS[s.colour % COLOURS.len()];
             let style = colour.stroke_width(2);
             let points = s.points.iter().copied().filter(|p| p.1.is_finite());
             let drawn = if s.dashed {
@@ -184,11 +186,13 @@ mod tests {
                 name: "vision".into(),
                 points: vec![(0.0, 1.0), (300.0, 3.0)],
                 dashed: false,
+                colour: 0,
             },
             Series {
                 name: "remedy".into(),
                 points: vec![(0.0, 1.0), (300.0, f64::NAN)],
                 dashed: true,
+                colour: 0,
             },
         ];
         let svg = line_chart("collisions", "RTT (ms)", "per run", &s).unwrap();

@@ -12,19 +12,18 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Point2, Vector2};
-use operator_station::delay::DelayShaping;
+use nalgebra::Point2;
 use operator_station::drive::{Dial, DriveOptions, drive};
-use operator_station::haptics::HapticSink;
+use operator_station::haptics::TerminalIndicator;
 use operator_station::input::ModelInput;
-use operator_station::link::{HapticConfig, Torque};
+use robot_daemon::core::supervisor::StopReason;
 use robot_daemon::serve::config::ServeConfig;
 use robot_daemon::serve::{self, RobotHandle};
 use serde::{Deserialize, Serialize};
 use teleop_protocol::Role;
 use teleop_protocol::quic::Identity;
 
-use super::metrics::{PathMetrics, RunMetrics, TorqueMetrics};
+use super::metrics::{Observed, PathMetrics, RunMetrics};
 use super::sim::RunOutcome;
 use super::{LabError, RunSpec};
 
@@ -32,8 +31,6 @@ use super::{LabError, RunSpec};
 const READY: &str = "LISTENING ";
 /// How long the child may take to start.
 const START_TIMEOUT: Duration = Duration::from_secs(20);
-/// Slack on the goal tolerance for odometry drift (m), as in the sim mode.
-const GOAL_SLACK_M: f64 = 0.25;
 
 /// One sample of the robot's true state, as the child records it.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
@@ -46,6 +43,8 @@ pub struct TruthRow {
     pub y: f64,
     /// Contact onsets so far.
     pub contacts: u32,
+    /// The watchdog holds the robot stopped.
+    pub watchdog: bool,
 }
 
 /// The child side: serve with `flags` until stdin closes, recording the
@@ -73,6 +72,7 @@ pub async fn serve_child(flags: ServeConfig, truth: &Path) -> anyhow::Result<()>
                         x: pose.translation.x,
                         y: pose.translation.y,
                         contacts: t.feedback.counters.contacts,
+                        watchdog: t.stop == Some(StopReason::Watchdog),
                     });
                 }
             }
@@ -93,19 +93,6 @@ pub async fn serve_child(flags: ServeConfig, truth: &Path) -> anyhow::Result<()>
     }
     w.flush()?;
     Ok(())
-}
-
-/// τ_b as rendered, for the oscillation metric.
-struct RecordingSink(Arc<Mutex<TorqueMetrics>>);
-
-impl HapticSink for RecordingSink {
-    fn render(&mut self, torque: &Torque) {
-        if let Ok(mut m) = self.0.lock() {
-            m.observe(Vector2::from(torque.tau));
-        }
-    }
-
-    fn release(&mut self) {}
 }
 
 /// The child process; killed if still running when dropped.
@@ -143,6 +130,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         spec.seed.to_string(),
         "--autonomous-avoidance".into(),
         spec.condition.autonomy().to_string(),
+        // The same models as the sim mode's for this seed.
         "--netem-seed".into(),
         spec.seed.to_string(),
     ];
@@ -167,15 +155,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
     let addr = wait_ready(&mut robot.child)?;
 
     let identity = Identity::load(&certs, "operator").map_err(|e| err("operator identity", &e))?;
-    let torque = Arc::new(Mutex::new(TorqueMetrics::default()));
-    let haptics = HapticConfig {
-        k_b: if spec.condition.force() {
-            HapticConfig::default().k_b
-        } else {
-            0.0
-        },
-        ..HapticConfig::default()
-    };
+    let (input, seen) = Observed::new(ModelInput::new(&spec.scenario, spec.operator, spec.seed));
     let report = drive(DriveOptions {
         dial: Dial::Connect {
             addr,
@@ -184,12 +164,12 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         identity,
         client_name: "lab".into(),
         role: Role::Controller,
-        input: Box::new(ModelInput::new(&spec.scenario, spec.operator, spec.seed)),
-        haptic: Box::new(RecordingSink(torque.clone())),
-        haptics,
+        input: Box::new(input),
+        haptic: Box::new(TerminalIndicator::default()),
+        haptics: spec.haptics(),
         status_line: false,
         time_limit_s: Some(spec.time_limit_s),
-        delay_shaping: spec.remedy.then(DelayShaping::default),
+        delay_shaping: spec.delay_shaping(),
     })
     .await
     .map_err(|e| err("drive", &e))?;
@@ -207,19 +187,28 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         }
     }
     let truth = read_truth(&truth_path)?;
+    let seen = seen.lock().map_err(|_| err("input recorder", &"poisoned"))?.clone();
 
+    // Score the run up to the moment the operator let go (robot clock), as
+    // the sim mode does; the stop and shutdown after it are not the run's.
     let scenario = &*spec.scenario;
+    let end_robot_s = seen.finished_robot_s.unwrap_or(f64::INFINITY);
     let world = scenario.world();
     let radius = scenario.robot.radius_m;
-    let mut route = vec![scenario.start_pose().translation.vector.into()];
-    route.extend(scenario.operator.waypoints.iter().copied());
-    let mut path_metrics = PathMetrics::new(&route);
+    let mut path_metrics = PathMetrics::new(&super::route(scenario));
     let mut path = Vec::new();
     let mut contacts = Vec::new();
     let mut last_contacts = 0;
-    for (i, row) in truth.iter().enumerate() {
+    let mut watchdog_s = 0.0;
+    let mut end = None;
+    for (i, pair) in truth.windows(2).enumerate() {
+        let (row, next) = (pair[0], pair[1]);
+        if row.t > end_robot_s {
+            break;
+        }
         let p = Point2::new(row.x, row.y);
         path_metrics.observe(p, world.clearance(p, radius, row.t));
+        end = Some(p);
         if i % 10 == 0 {
             path.push(p);
         }
@@ -227,15 +216,17 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
             contacts.push(p);
             last_contacts = row.contacts;
         }
+        if row.watchdog {
+            watchdog_s += next.t - row.t;
+        }
     }
     let goal = *scenario.operator.waypoints.last().unwrap_or(&Point2::origin());
-    let end = truth.last().map_or(Point2::origin(), |r| Point2::new(r.x, r.y));
-    let distance_to_goal_m = (end - goal).norm();
-    // The operator model let go before the time limit: it believed it had arrived.
-    let finished = report.duration_s < spec.time_limit_s - 0.5;
-    let reached_goal = finished && distance_to_goal_m <= scenario.operator.goal_tolerance_m + GOAL_SLACK_M;
-    let (torque_variation_per_s, torque_reversals_per_min, peak_torque) =
-        torque.lock().map(|m| m.summary(report.duration_s)).unwrap_or_default();
+    let distance_to_goal_m = end.map_or(f64::INFINITY, |p| (p - goal).norm());
+    let finished = seen.finished_at_s.is_some();
+    let reached_goal = super::reached(scenario, finished, distance_to_goal_m);
+    let duration_s = seen.finished_at_s.unwrap_or(report.duration_s);
+    let (torque_variation_per_s, torque_reversals_per_min, peak_torque) = seen.torque.summary(duration_s);
+    let (_, force_reversals_per_min, _) = seen.force.summary(duration_s);
     let metrics = RunMetrics {
         mode: "quic",
         scenario: scenario.name.clone(),
@@ -248,7 +239,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         seed: spec.seed,
         remedy: spec.remedy,
         reached_goal,
-        time_to_goal_s: reached_goal.then_some(report.duration_s),
+        time_to_goal_s: reached_goal.then_some(duration_s),
         distance_to_goal_m,
         collisions: last_contacts,
         min_clearance_m: path_metrics.min_clearance_m,
@@ -260,13 +251,14 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         command_age_p99_ms: None,
         loss_up: report.loss_up,
         loss_down: report.loss_down,
-        watchdog_s: report.watchdog_tripped_s,
+        watchdog_s,
         commands_rejected: report.commands_rejected,
         torque_variation_per_s,
         torque_reversals_per_min,
+        force_reversals_per_min,
         peak_torque,
         peak_force_n: report.peak_force_n,
-        duration_s: report.duration_s,
+        duration_s,
         wall_ms: wall.elapsed().as_secs_f64() * 1e3,
     };
     Ok(RunOutcome {

@@ -12,21 +12,20 @@
 
 use std::time::Instant;
 
-use nalgebra::{Point2, Vector2};
+use nalgebra::Point2;
 use robot_daemon::backend::{Backend, SimBackend};
-use robot_daemon::core::profile::Profile;
 use robot_daemon::core::supervisor::{StopReason, Supervisor, SupervisorConfig};
+use robot_daemon::serve::config::ServeConfig;
 use serde::Serialize;
-use teleop_protocol::netem::Netem;
+use teleop_protocol::netem::{LinkImpairment, Netem, NetemSpec};
 use teleop_protocol::operator_to_robot as up;
 use teleop_protocol::robot_to_operator as down;
 use teleop_protocol::{MAX_DATAGRAM_BYTES, Role, WIRE_VERSION, codec};
 
-use operator_station::delay::DelayShaping;
-use operator_station::input::{InputSource, ModelInput, View};
-use operator_station::link::{HapticConfig, Link};
+use operator_station::input::{InputSource, ModelInput};
+use operator_station::link::Link;
 
-use super::metrics::{PathMetrics, RunMetrics, TorqueMetrics, percentiles_ms};
+use super::metrics::{Observed, PathMetrics, RunMetrics, percentiles_ms};
 use super::{LabError, RunSpec};
 
 /// One GPP period's state, for Fig. 19 and trace files.
@@ -73,27 +72,33 @@ pub struct RunOutcome {
 
 /// The session id the sim robot gives its one operator.
 const SESSION: u64 = 1;
-/// Feedback rate, as `robot-daemon serve` defaults to (Hz).
-const FEEDBACK_HZ: f64 = 50.0;
-/// Slack on the goal tolerance for odometry drift (m).
-const GOAL_SLACK_M: f64 = 0.25;
+
+/// The seeds of the two impairment models, as the robot daemon derives them
+/// from `--netem-seed` (uplink = its ingress, downlink = its egress), so a
+/// seed means the same draws in both link modes.
+fn link_seeds(seed: u64) -> (u64, u64) {
+    let robot = LinkImpairment::robot(NetemSpec::none(), NetemSpec::none(), seed);
+    (robot.ingress_seed(), robot.egress_seed())
+}
 
 /// Runs `spec` to the goal or its time limit.
 pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     let wall = Instant::now();
     let scenario = &*spec.scenario;
-    let profile = Profile::fast();
-    let t1 = profile.servo_period_s;
     let robot_err = |e: &dyn std::fmt::Display| LabError::Robot(e.to_string());
+    // `robot-daemon serve`'s defaults: profile, method, timeouts, rates.
+    let serve = ServeConfig::default().settle().map_err(|e| robot_err(&e))?;
+    let profile = serve.profile.clone();
+    let t1 = profile.servo_period_s;
     let mut backend = SimBackend::new(scenario, spec.seed, profile.dap_period_s).map_err(|e| robot_err(&e))?;
     let mut supervisor = Supervisor::new(SupervisorConfig {
         robot_name: "sim".into(),
         profile: profile.clone(),
-        method: "collision-vector".into(),
-        command_timeout_s: 3.0 * profile.gpp_period_s,
-        sonar_timeout_s: 5.0 * profile.dap_period_s,
-        brake_decel_mps2: profile.limits.max_accel_mps2,
-        feedback_period_s: 1.0 / FEEDBACK_HZ,
+        method: serve.method.clone(),
+        command_timeout_s: serve.command_timeout_s,
+        sonar_timeout_s: serve.sonar_timeout_s,
+        brake_decel_mps2: serve.brake_decel_mps2,
+        feedback_period_s: serve.feedback_period_s,
         wheel_base_m: backend.wheel_base_m(),
         layout: backend.layout(),
         autonomous_avoidance: spec.condition.autonomy(),
@@ -102,27 +107,19 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     let welcome = supervisor
         .join(SESSION, Role::Controller, "lab", WIRE_VERSION)
         .map_err(|e| robot_err(&e))?;
-    let haptics = HapticConfig {
-        k_b: if spec.condition.force() {
-            HapticConfig::default().k_b
-        } else {
-            0.0
-        },
-        ..HapticConfig::default()
-    };
-    let mut link = Link::new(welcome, haptics, 0.0).with_delay_shaping(spec.remedy.then(DelayShaping::default));
-    let mut input = ModelInput::new(scenario, spec.operator, spec.seed);
-    let mut uplink: Netem<Vec<u8>> = Netem::new(&spec.impairment.up, spec.seed.wrapping_mul(2).wrapping_add(1));
-    let mut downlink: Netem<Vec<u8>> = Netem::new(&spec.impairment.down, spec.seed.wrapping_mul(2).wrapping_add(2));
+    let mut link = Link::new(welcome, spec.haptics(), 0.0).with_delay_shaping(spec.delay_shaping());
+    let (mut input, seen) = Observed::new(ModelInput::new(scenario, spec.operator, spec.seed));
+    let (up_seed, down_seed) = link_seeds(spec.seed);
+    let mut uplink: Netem<Vec<u8>> = Netem::new(&spec.impairment.up, up_seed);
+    let mut downlink: Netem<Vec<u8>> = Netem::new(&spec.impairment.down, down_seed);
 
     let world = scenario.world();
     let radius = scenario.robot.radius_m;
     let goal = *scenario.operator.waypoints.last().unwrap_or(&Point2::origin());
     let gpp_every = ((profile.gpp_period_s / t1).round() as u64).max(1);
-    let feedback_every = ((1.0 / FEEDBACK_HZ / t1).round() as u64).max(1);
+    let feedback_every = ((serve.feedback_period_s / t1).round() as u64).max(1);
     let steps = (spec.time_limit_s / t1).ceil() as u64;
-    let mut path_metrics = PathMetrics::new(input.human().route());
-    let mut torque_metrics = TorqueMetrics::default();
+    let mut path_metrics = PathMetrics::new(&super::route(scenario));
     let mut ages = Vec::new();
     let mut watchdog_ticks = 0u64;
     let mut feedback_seq = 0u64;
@@ -134,10 +131,9 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     let mut step = 0u64;
     while step < steps {
         let t = step as f64 * t1;
-        // The robot.
-        // A datagram arrives when the model releases it, between servo
-        // periods as on the real robot; the supervisor applies it at the
-        // next period and the echo's hold time covers the wait.
+        // The robot. A datagram arrives when the model releases it, between
+        // servo periods as on the real robot; the supervisor applies it at
+        // the next period and the echo's hold time covers the wait.
         while let Some(arrived) = uplink.next_due_s().filter(|due| *due <= t) {
             let Some(bytes) = uplink.dequeue(t) else { break };
             match codec::decode::<up::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
@@ -174,13 +170,7 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
         }
         if step.is_multiple_of(gpp_every) {
             let torque = link.torque(t);
-            let tau = Vector2::from(torque.tau);
-            torque_metrics.observe(tau);
-            let view = View {
-                pose: link.pose(),
-                torque: tau,
-                k_m: link.gpp().k_m,
-            };
+            let view = link.view(&torque);
             let sample = input.sample(t, &view);
             if sample.finished {
                 finished_at = Some(t);
@@ -192,17 +182,16 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
             }
             if spec.trace {
                 let truth = backend.truth().unwrap_or_default();
-                let f_b = link.last_feedback().map_or([0.0; 2], |(f, _)| f.force);
                 trace.push(TraceRow {
                     t,
                     x_m_x: sample.stick.x_m.x,
                     x_m_y: sample.stick.x_m.y,
                     u: tick.drive.u,
                     v_lateral: tick.drive.omega * profile.control_offset_m,
-                    f_b_x: f_b[0],
-                    f_b_y: f_b[1],
-                    tau_x: tau.x,
-                    tau_y: tau.y,
+                    f_b_x: view.force.x,
+                    f_b_y: view.force.y,
+                    tau_x: view.torque.x,
+                    tau_y: view.torque.y,
                     x: truth.translation.x,
                     y: truth.translation.y,
                     clearance: world.clearance(truth.translation.vector.into(), radius, t),
@@ -226,10 +215,15 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     let end_s = finished_at.unwrap_or(step as f64 * t1);
     let truth = backend.truth().unwrap_or_default();
     let distance_to_goal_m = (Point2::from(truth.translation.vector) - goal).norm();
-    let reached_goal = finished_at.is_some() && distance_to_goal_m <= scenario.operator.goal_tolerance_m + GOAL_SLACK_M;
+    let reached_goal = super::reached(scenario, finished_at.is_some(), distance_to_goal_m);
     let report = link.report(end_s);
     let (command_age_p50_ms, command_age_p99_ms) = percentiles_ms(&mut ages);
-    let (torque_variation_per_s, torque_reversals_per_min, peak_torque) = torque_metrics.summary(end_s);
+    let seen = seen
+        .lock()
+        .map_err(|_| robot_err(&"the input recorder was poisoned"))?
+        .clone();
+    let (torque_variation_per_s, torque_reversals_per_min, peak_torque) = seen.torque.summary(end_s);
+    let (_, force_reversals_per_min, _) = seen.force.summary(end_s);
     let counters = supervisor.counters();
     let metrics = RunMetrics {
         mode: "sim",
@@ -259,6 +253,7 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
         commands_rejected: counters.commands_rejected,
         torque_variation_per_s,
         torque_reversals_per_min,
+        force_reversals_per_min,
         peak_torque,
         peak_force_n: report.peak_force_n,
         duration_s: end_s,

@@ -45,9 +45,8 @@ pub fn run_all(specs: &[RunSpec], jobs: usize) -> Result<Vec<RunOutcome>, LabErr
         }
     });
     bar.finish_and_clear();
-    let results = results
-        .into_inner()
-        .map_err(|_| LabError::Robot("a run panicked".into()))?;
+    // A worker that panicked has already taken the scope (and us) down.
+    let results = results.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
     results
         .into_iter()
         .map(|r| r.unwrap_or_else(|| Err(LabError::Robot("a run did not finish".into()))))
@@ -62,8 +61,10 @@ pub struct GroupSummary {
     pub condition: String,
     /// Impairment label.
     pub impairment: String,
-    /// Nominal added round trip (ms).
-    pub nominal_rtt_ms: f64,
+    /// Nominal added round trip (ms), where the impairment has one.
+    pub nominal_rtt_ms: Option<f64>,
+    /// Position of the impairment in the order the runs gave them.
+    pub impairment_order: usize,
     /// Remedy on.
     pub remedy: bool,
     /// Runs in the group.
@@ -84,6 +85,8 @@ pub struct GroupSummary {
     pub tracking_rmse_median_m: f64,
     /// Median τ_b reversals per minute.
     pub torque_reversals_median_per_min: f64,
+    /// Median F_b reversals per minute.
+    pub force_reversals_median_per_min: f64,
     /// Median τ_b variation per second.
     pub torque_variation_median_per_s: f64,
     /// Median measured RTT (ms).
@@ -109,7 +112,11 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 pub fn summarise(runs: &[RunMetrics]) -> Vec<GroupSummary> {
     let mut groups: BTreeMap<(usize, String, String, bool), Vec<&RunMetrics>> = BTreeMap::new();
     let mut order: Vec<(String, String, bool)> = Vec::new();
+    let mut impairments: Vec<&str> = Vec::new();
     for r in runs {
+        if !impairments.contains(&r.impairment.as_str()) {
+            impairments.push(&r.impairment);
+        }
         let key = (r.condition.clone(), r.impairment.clone(), r.remedy);
         let index = order.iter().position(|k| *k == key).unwrap_or_else(|| {
             order.push(key.clone());
@@ -120,12 +127,14 @@ pub fn summarise(runs: &[RunMetrics]) -> Vec<GroupSummary> {
     groups
         .into_iter()
         .map(|((_, condition, impairment, remedy), rs)| {
+            let impairment_order = impairments.iter().position(|i| *i == impairment).unwrap_or(0);
             let n = rs.len();
             let of = |f: fn(&RunMetrics) -> f64| median(rs.iter().map(|r| f(r)).collect()).unwrap_or(0.0);
             GroupSummary {
                 condition,
                 impairment,
                 nominal_rtt_ms: rs[0].nominal_rtt_ms,
+                impairment_order,
                 remedy,
                 runs: n,
                 success_rate: rs.iter().filter(|r| r.reached_goal).count() as f64 / n as f64,
@@ -136,6 +145,7 @@ pub fn summarise(runs: &[RunMetrics]) -> Vec<GroupSummary> {
                 min_clearance_median_m: of(|r| r.min_clearance_m),
                 tracking_rmse_median_m: of(|r| r.tracking_rmse_m),
                 torque_reversals_median_per_min: of(|r| r.torque_reversals_per_min),
+                force_reversals_median_per_min: of(|r| r.force_reversals_per_min),
                 torque_variation_median_per_s: of(|r| r.torque_variation_per_s),
                 rtt_p50_median_ms: of(|r| r.rtt_p50_ms),
                 watchdog_median_s: of(|r| r.watchdog_s),
