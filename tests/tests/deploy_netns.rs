@@ -6,13 +6,16 @@
 //! binaries' flags, a relay that breaks a real session across namespaces,
 //! and a script that leaves namespaces (or processes) behind.
 //!
-//! Needs `ip netns` (root): where a namespace cannot be made the test says
-//! why and passes without running. It uses the debug binaries next to this
-//! test's own executable, which `cargo test --workspace` builds (the
-//! packages have integration tests).
+//! Needs `ip netns` (root): where a namespace cannot be made the test
+//! prints `SKIPPED: <why>` to stderr and passes without running. It uses
+//! the debug binaries next to this test's own executable, which `cargo
+//! test --workspace` builds (the packages have integration tests). The
+//! script's output goes to files, not pipes, so a failing script that
+//! prints a lot cannot block on a full pipe while the test waits for it.
 
+use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// The binaries the script runs.
@@ -23,7 +26,7 @@ const SCRIPT_TIMEOUT: Duration = Duration::from_secs(60);
 #[test]
 fn the_netns_demo_drives_through_the_relay_and_leaves_nothing_behind() -> anyhow::Result<()> {
     if let Err(why) = namespaces_work() {
-        eprintln!("deploy_netns skipped: cannot make a network namespace here: {why}");
+        eprintln!("SKIPPED: deploy_netns: cannot make a network namespace here: {why}");
         return Ok(());
     }
     let bin_dir = debug_bin_dir()?;
@@ -37,6 +40,8 @@ fn the_netns_demo_drives_through_the_relay_and_leaves_nothing_behind() -> anyhow
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/netns-demo.sh");
     let out = tempfile::tempdir()?;
+    let logs = tempfile::tempdir()?;
+    let (stdout_path, stderr_path) = (logs.path().join("stdout"), logs.path().join("stderr"));
     let mut child = Command::new("bash")
         .arg(&script)
         .args([
@@ -48,10 +53,11 @@ fn the_netns_demo_drives_through_the_relay_and_leaves_nothing_behind() -> anyhow
         .args(["--seed", "3", "--duration", "8", "--out"])
         .arg(out.path())
         .env("BIN_DIR", &bin_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stdout(File::create(&stdout_path)?)
+        .stderr(File::create(&stderr_path)?)
         .spawn()?;
     let started = Instant::now();
+    let stderr = || std::fs::read_to_string(&stderr_path).unwrap_or_else(|e| format!("(no stderr: {e})"));
     let status = loop {
         if let Some(status) = child.try_wait()? {
             break status;
@@ -62,12 +68,11 @@ fn the_netns_demo_drives_through_the_relay_and_leaves_nothing_behind() -> anyhow
             std::thread::sleep(Duration::from_secs(5));
             let _ = child.kill();
             let _ = child.wait();
-            anyhow::bail!("netns-demo.sh took longer than {SCRIPT_TIMEOUT:?}");
+            anyhow::bail!("netns-demo.sh took longer than {SCRIPT_TIMEOUT:?}:\n{}", stderr());
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    let output = child.wait_with_output()?;
-    let stderr = String::from_utf8_lossy(&output.stderr);
+    let stderr = stderr();
     anyhow::ensure!(status.success(), "netns-demo.sh failed ({status}):\n{stderr}");
 
     let read = |name: &str| -> anyhow::Result<serde_json::Value> {
