@@ -96,23 +96,32 @@ impl std::fmt::Display for Held {
 impl Held {
     /// Feedback lost: gaps in its seq.
     fn loss_down(&self) -> f64 {
+        match self.down_samples() {
+            0 => f64::NAN,
+            n => 1.0 - self.feedback as f64 / n as f64,
+        }
+    }
+
+    /// Feedback the robot sent between the first and the last received.
+    fn down_samples(&self) -> u64 {
         match (self.first_seq, self.last.as_ref()) {
-            (Some(first), Some(last)) if last.seq > first => 1.0 - self.feedback as f64 / (last.seq - first + 1) as f64,
-            _ => f64::NAN,
+            (Some(first), Some(last)) if last.seq > first => last.seq - first + 1,
+            _ => 0,
         }
     }
 
     /// Commands lost: the robot's applied count against the newest seq it
     /// echoed (seqs start at 1).
     fn loss_up(&self) -> f64 {
-        match self
-            .last
-            .as_ref()
-            .and_then(|f| f.echo.map(|e| (e.seq, f.counters.commands_applied)))
-        {
-            Some((seq, applied)) if seq > 0 => 1.0 - applied as f64 / seq as f64,
-            _ => f64::NAN,
+        match (self.up_samples(), self.last.as_ref()) {
+            (0, _) | (_, None) => f64::NAN,
+            (n, Some(f)) => 1.0 - f.counters.commands_applied as f64 / n as f64,
         }
+    }
+
+    /// Commands sent up to the newest one the robot echoed.
+    fn up_samples(&self) -> u64 {
+        self.last.as_ref().and_then(|f| f.echo).map_or(0, |e| e.seq)
     }
 
     fn rtt_p50_ms(&self) -> f64 {
@@ -188,17 +197,32 @@ async fn hold(raw: &RawSession, duration: Duration, window: Duration) -> anyhow:
     Ok(held)
 }
 
-fn loss_fraction(handle: &Option<ImpairmentHandle>, egress: bool) -> f64 {
+/// A model's loss: (lost fraction, packets offered).
+fn loss_fraction(handle: &Option<ImpairmentHandle>, egress: bool) -> (f64, u64) {
     let stats = handle.as_ref().map(|h| h.stats());
     match stats.and_then(|s| if egress { s.egress } else { s.ingress }) {
-        Some(s) if s.offered > 0 => s.lost as f64 / s.offered as f64,
-        _ => f64::NAN,
+        Some(s) if s.offered > 0 => (s.lost as f64 / s.offered as f64, s.offered),
+        _ => (f64::NAN, 0),
     }
+}
+
+/// Asserts that `measured`, the fraction lost of `n` packets each lost with
+/// probability `p`, is within 4 standard deviations of `p`: what `n`
+/// supports, with a false failure about once in 15 000 runs.
+fn assert_binomial(what: &str, measured: f64, p: f64, n: u64, context: &dyn std::fmt::Display) {
+    assert!(n >= 100, "{what}: only {n} samples: {context}");
+    let tolerance = 4.0 * (p * (1.0 - p) / n as f64).sqrt();
+    assert!(
+        (measured - p).abs() <= tolerance,
+        "{what} {measured:.3} over {n} samples, not {p} ± {tolerance:.3}: {context}"
+    );
 }
 
 /// (a) 30 % loss each way, both in the operator's socket: the session
 /// handshakes, stays up for 10 s, and every 2 s feedback arrives and
-/// commands are applied; the loss measured end to end is near 30 %.
+/// commands are applied; the loss measured end to end is 30 % within what
+/// its sample size allows (±0.13 for ~190 commands, ±0.08 for ~480
+/// feedbacks).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_survives_30_percent_loss_each_way() -> anyhow::Result<()> {
     let pki = Pki::new()?;
@@ -211,16 +235,16 @@ async fn a_session_survives_30_percent_loss_each_way() -> anyhow::Result<()> {
     robot.shutdown().await.expect("loop ran");
 
     held.assert_alive_throughout();
-    // 20 commands and 50 feedbacks a second: hundreds of samples each way.
-    let (up, down) = (held.loss_up(), held.loss_down());
-    assert!((0.15..=0.5).contains(&up), "uplink loss {up:.3}: {held}");
-    assert!((0.15..=0.5).contains(&down), "downlink loss {down:.3}: {held}");
+    // 20 commands and 50 feedbacks a second, each its own packet, each
+    // lost at random with p = 0.3.
+    assert_binomial("uplink loss", held.loss_up(), 0.3, held.up_samples(), &held);
+    assert_binomial("downlink loss", held.loss_down(), 0.3, held.down_samples(), &held);
     // The models saw every QUIC packet (acks and keep-alives too).
-    let stats = handle.as_ref().map(|h| h.stats());
-    eprintln!("impairment: {stats:?}");
-    let (model_up, model_down) = (loss_fraction(&handle, true), loss_fraction(&handle, false));
-    assert!((0.2..=0.4).contains(&model_up), "{stats:?}");
-    assert!((0.2..=0.4).contains(&model_down), "{stats:?}");
+    let stats = handle.as_ref().map(|h| h.stats()).expect("impaired");
+    eprintln!("impairment: {stats}");
+    let ((model_up, n_up), (model_down, n_down)) = (loss_fraction(&handle, true), loss_fraction(&handle, false));
+    assert_binomial("egress model loss", model_up, 0.3, n_up, &stats);
+    assert_binomial("ingress model loss", model_down, 0.3, n_down, &stats);
     Ok(())
 }
 
@@ -240,24 +264,42 @@ async fn a_session_holds_a_500_ms_round_trip() -> anyhow::Result<()> {
     let held = hold(&raw, Duration::from_secs(10), Duration::from_secs(2)).await?;
     eprintln!("held: {held}");
     let quinn_rtt = raw.session.connection.rtt();
+    eprintln!("quinn's RTT: {quinn_rtt:?}");
     raw.close();
     let robot_stats = robot.impairment.clone();
     robot.shutdown().await.expect("loop ran");
 
     held.assert_alive_throughout();
+    // 500 ms of model delay plus processing; 100 ms of margin for a
+    // loaded machine (the median ignores the odd stall).
     let p50 = held.rtt_p50_ms();
-    assert!((480.0..1000.0).contains(&p50), "RTT p50 {p50:.1} ms: {held}");
-    assert!(quinn_rtt >= Duration::from_millis(480), "quinn's RTT {quinn_rtt:?}");
-    // Delay loses nothing.
-    assert!(held.loss_down() < 0.05 && held.loss_up() < 0.05, "{held}");
+    assert!((480.0..600.0).contains(&p50), "RTT p50 {p50:.1} ms: {held}");
+    assert!(
+        (Duration::from_millis(480)..Duration::from_millis(700)).contains(&quinn_rtt),
+        "quinn's RTT {quinn_rtt:?}"
+    );
+    // Delay loses nothing (2 % for the commands and feedback in flight at
+    // either end of the window).
+    assert!(held.loss_down() < 0.02 && held.loss_up() < 0.02, "{held}");
     let op = handle.map(|h| h.stats()).expect("impaired");
     let rb = robot_stats.map(|h| h.stats()).expect("impaired");
     assert!(
         op.ingress.is_none() && rb.ingress.is_none(),
         "only egress was impaired: {op} / {rb}"
     );
-    assert!(op.egress.is_some_and(|s| s.delivered > 100), "{op}");
-    assert!(rb.egress.is_some_and(|s| s.delivered > 250), "{rb}");
+    // Every command and every feedback went through an egress model, each
+    // in its own packet but for the odd two sent at once.
+    let applied = held.last.as_ref().map_or(0, |f| f.counters.commands_applied);
+    assert!(
+        op.egress.is_some_and(|s| s.delivered as f64 >= 0.9 * applied as f64),
+        "{applied} commands applied: {op}"
+    );
+    assert!(
+        rb.egress
+            .is_some_and(|s| s.delivered as f64 >= 0.9 * held.feedback as f64),
+        "{} feedback received: {rb}",
+        held.feedback
+    );
     Ok(())
 }
 
@@ -297,14 +339,24 @@ async fn a_session_runs_through_the_relay_and_it_counts_both_ways() -> anyhow::R
 
     held.assert_alive_throughout();
     let p50 = held.rtt_p50_ms();
-    assert!(p50 >= 38.0, "RTT p50 {p50:.1} ms through 2 × 20 ms: {held}");
+    assert!(
+        (38.0..100.0).contains(&p50),
+        "RTT p50 {p50:.1} ms through 2 × 20 ms: {held}"
+    );
+    assert!(held.loss_down() < 0.02 && held.loss_up() < 0.02, "{held}");
     let r = &report.relay;
     assert_eq!(r.mappings_opened, 1, "{report:?}");
-    // 20 commands and 50 feedbacks a second, each at least one packet.
-    assert!(r.up.delivered >= held.commands_sent / 2, "{report:?}");
+    // 20 commands and 50 feedbacks a second, each its own packet but for
+    // the odd two sent at once.
     assert!(
-        r.down.delivered >= held.feedback / 3 && r.down.delivered > 100,
-        "{report:?}"
+        r.up.delivered as f64 >= 0.9 * held.commands_sent as f64,
+        "{} commands: {report:?}",
+        held.commands_sent
+    );
+    assert!(
+        r.down.delivered as f64 >= 0.9 * held.feedback as f64,
+        "{} feedback: {report:?}",
+        held.feedback
     );
     assert_eq!((report.send_dropped, report.send_failed), (0, 0), "{report:?}");
     Ok(())
