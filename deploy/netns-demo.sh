@@ -78,16 +78,49 @@ else
 fi
 printf '%s\n' "$ns_op" "$ns_net" "$ns_rb" > "$work/namespaces"
 
+# Whether process $1 still runs (one that exited and awaits reaping does not).
+running() {
+    local state
+    state="$(awk '/^State:/ { print $2 }' "/proc/$1/status" 2>/dev/null)" || return 1
+    [ -n "$state" ] && [ "$state" != Z ]
+}
+
+# Stops processes "$@": SIGTERM, up to 3 s to exit, then SIGKILL; never
+# waits longer, so teardown always gets to delete the namespaces.
+stop_all() {
+    local pid alive
+    for pid in "$@"; do
+        kill -TERM "$pid" 2>/dev/null || true
+    done
+    for _ in $(seq 30); do
+        alive=0
+        for pid in "$@"; do
+            if running "$pid"; then
+                alive=1
+            fi
+        done
+        if [ "$alive" -eq 0 ]; then
+            break
+        fi
+        sleep 0.1
+    done
+    for pid in "$@"; do
+        if running "$pid"; then
+            echo "netns-demo: process $pid did not stop on SIGTERM within 3 s: killing it" >&2
+            kill -KILL "$pid" 2>/dev/null || true
+        fi
+        wait "$pid" 2>/dev/null || true
+    done
+}
+
 pids=()
 teardown() {
     local status=$?
-    trap - EXIT INT TERM
-    for pid in "${pids[@]}"; do
-        kill -TERM "$pid" 2>/dev/null || true
-    done
-    for pid in "${pids[@]}"; do
-        wait "$pid" 2>/dev/null || true
-    done
+    trap - EXIT
+    # A second Ctrl-C or SIGTERM must not cut the teardown short.
+    trap '' INT TERM
+    # ${pids[@]+...}: an empty array is "unbound" to bash < 4.4 under set -u.
+    stop_all ${pids[@]+"${pids[@]}"}
     for ns in "$ns_op" "$ns_net" "$ns_rb"; do
         ip netns del "$ns" 2>/dev/null || true
     done
@@ -166,10 +199,8 @@ drive_status=0
 wait "$drive_pid" || drive_status=$?
 
 # Stop the relay and the robot in order, so both write their reports.
-kill -TERM "$relay_pid" 2>/dev/null || true
-wait "$relay_pid" 2>/dev/null || true
-kill -TERM "$robot_pid" 2>/dev/null || true
-wait "$robot_pid" 2>/dev/null || true
+stop_all "$relay_pid"
+stop_all "$robot_pid"
 pids=()
 
 if [ "$drive_status" -ne 0 ] || [ ! -s "$work/drive.json" ]; then
