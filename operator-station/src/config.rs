@@ -31,7 +31,8 @@ pub struct DriveConfig {
     /// The robot's certificate name [default: robot].
     #[arg(long)]
     pub robot_name: Option<String>,
-    /// Stick source: `keyboard`, `script:FILE.csv` or `route:SCENARIO.toml` [default: keyboard].
+    /// Stick source: `keyboard`, `script:FILE.csv`, `route:SCENARIO.toml` or
+    /// `model:careful|steady|hasty:SCENARIO.toml` [default: keyboard].
     #[arg(long)]
     pub input: Option<String>,
     /// Join as an observer: feedback only, no commands.

@@ -37,7 +37,9 @@ enum Command {
 #[derive(clap::Args)]
 struct DemoArgs {
     /// Stick source: `keyboard`, `route` (the scenario's route, no human),
-    /// `script:FILE.csv` (timed stick positions) or `route:SCENARIO.toml`.
+    /// `model:careful|steady|hasty` (a simulated person with a narrow,
+    /// delayed camera), `script:FILE.csv` (timed stick positions) or
+    /// `route:SCENARIO.toml`.
     #[arg(long, default_value = "keyboard")]
     input: String,
     /// Scenario for the simulated robot [default: the built-in cluttered room].

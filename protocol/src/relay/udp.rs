@@ -28,6 +28,9 @@ use tokio::time::Instant;
 use super::{Arrival, Delivery, Relay, RelayConfig, RelayReport};
 use crate::netem::socket::{SendBatch, instant_at};
 
+/// Longest a new client's upstream socket is given to become writable.
+const FRESH_SOCKET_WAIT: std::time::Duration = std::time::Duration::from_millis(200);
+
 /// What a run did: the table's counts and the glue's drops.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RunReport {
@@ -179,6 +182,10 @@ impl Upstream {
         };
         let socket = Arc::new(UdpSocket::bind(any).await?);
         socket.connect(upstream).await?;
+        // A fresh socket refuses sends until the reactor has seen it
+        // writable; wait for that once here (bounded, once per client)
+        // rather than drop the client's first packet on a loaded machine.
+        let _ = tokio::time::timeout(FRESH_SOCKET_WAIT, socket.writable()).await;
         let reader = tokio::spawn(read_upstream(socket.clone(), client, inbox, dropped));
         Ok(Upstream { socket, reader })
     }

@@ -376,17 +376,22 @@ mod tests {
         assert!(out.acceleration.iter().all(|a| a.is_finite()));
     }
 
-    #[test]
-    fn feedback_is_in_the_robot_frame_and_the_dynamics_in_the_world() {
+    /// The seed's method and simulation gains with ρ_o = 1 m.
+    fn collision_vector_at_1m() -> Dap {
         let gains = Gains {
             rho_o: 1.0,
             ..Gains::SEED_SIMULATION
         };
-        let mut dap = Dap::new(
+        Dap::new(
             by_name("collision-vector").expect("known"),
             gains,
             SonarLayout::default(),
-        );
+        )
+    }
+
+    #[test]
+    fn feedback_is_in_the_robot_frame_and_the_dynamics_in_the_world() {
+        let mut dap = collision_vector_at_1m();
         let mut r = [10.7; 16];
         r[0] = 0.4; // 0.6 m straight ahead
         let pose = Isometry2::new(Vector2::zeros(), std::f64::consts::FRAC_PI_2);
@@ -405,15 +410,7 @@ mod tests {
 
     #[test]
     fn without_autonomy_the_operator_feels_the_obstacle_but_the_robot_is_not_pushed() {
-        let gains = Gains {
-            rho_o: 1.0,
-            ..Gains::SEED_SIMULATION
-        };
-        let mut dap = Dap::new(
-            by_name("collision-vector").expect("known"),
-            gains,
-            SonarLayout::default(),
-        );
+        let mut dap = collision_vector_at_1m();
         dap.set_autonomous(false);
         let mut r = [10.7; 16];
         r[0] = 0.4;

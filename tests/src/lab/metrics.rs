@@ -81,6 +81,47 @@ pub struct RunMetrics {
     pub wall_ms: f64,
 }
 
+impl RunMetrics {
+    /// A row naming `spec`'s run in `mode`, every measurement zero or none:
+    /// each mode fills in what it measured with `..RunMetrics::of(mode, spec)`.
+    pub fn of(mode: &'static str, spec: &super::RunSpec) -> RunMetrics {
+        RunMetrics {
+            mode,
+            scenario: spec.scenario.name.clone(),
+            condition: spec.condition.name().into(),
+            operator: spec.operator.name.into(),
+            impairment: spec.impairment.label.clone(),
+            nominal_rtt_ms: spec.impairment.rtt_ms,
+            up: spec.impairment.up.to_string(),
+            down: spec.impairment.down.to_string(),
+            seed: spec.seed,
+            remedy: spec.remedy,
+            reached_goal: false,
+            time_to_goal_s: None,
+            distance_to_goal_m: f64::INFINITY,
+            collisions: 0,
+            min_clearance_m: f64::INFINITY,
+            path_length_m: 0.0,
+            tracking_rmse_m: 0.0,
+            rtt_p50_ms: 0.0,
+            rtt_p99_ms: 0.0,
+            command_age_p50_ms: None,
+            command_age_p99_ms: None,
+            loss_up: 0.0,
+            loss_down: 0.0,
+            watchdog_s: 0.0,
+            commands_rejected: 0,
+            torque_variation_per_s: 0.0,
+            torque_reversals_per_min: 0.0,
+            force_reversals_per_min: 0.0,
+            peak_torque: 0.0,
+            peak_force_n: 0.0,
+            duration_s: 0.0,
+            wall_ms: 0.0,
+        }
+    }
+}
+
 /// The robot's true path: clearance, length, tracking.
 #[derive(Debug, Clone)]
 pub struct PathMetrics {

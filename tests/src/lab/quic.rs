@@ -228,16 +228,6 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
     let (torque_variation_per_s, torque_reversals_per_min, peak_torque) = seen.torque.summary(duration_s);
     let (_, force_reversals_per_min, _) = seen.force.summary(duration_s);
     let metrics = RunMetrics {
-        mode: "quic",
-        scenario: scenario.name.clone(),
-        condition: spec.condition.name().into(),
-        operator: spec.operator.name.into(),
-        impairment: spec.impairment.label.clone(),
-        nominal_rtt_ms: spec.impairment.rtt_ms,
-        up: spec.impairment.up.to_string(),
-        down: spec.impairment.down.to_string(),
-        seed: spec.seed,
-        remedy: spec.remedy,
         reached_goal,
         time_to_goal_s: reached_goal.then_some(duration_s),
         distance_to_goal_m,
@@ -247,8 +237,6 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         tracking_rmse_m: path_metrics.tracking_rmse_m(),
         rtt_p50_ms: report.rtt_ms.p50,
         rtt_p99_ms: report.rtt_ms.p99,
-        command_age_p50_ms: None,
-        command_age_p99_ms: None,
         loss_up: report.loss_up,
         loss_down: report.loss_down,
         watchdog_s,
@@ -260,6 +248,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         peak_force_n: report.peak_force_n,
         duration_s,
         wall_ms: wall.elapsed().as_secs_f64() * 1e3,
+        ..RunMetrics::of("quic", spec)
     };
     Ok(RunOutcome {
         metrics,

@@ -226,16 +226,6 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
     let (_, force_reversals_per_min, _) = seen.force.summary(end_s);
     let counters = supervisor.counters();
     let metrics = RunMetrics {
-        mode: "sim",
-        scenario: scenario.name.clone(),
-        condition: spec.condition.name().into(),
-        operator: spec.operator.name.into(),
-        impairment: spec.impairment.label.clone(),
-        nominal_rtt_ms: spec.impairment.rtt_ms,
-        up: spec.impairment.up.to_string(),
-        down: spec.impairment.down.to_string(),
-        seed: spec.seed,
-        remedy: spec.remedy,
         reached_goal,
         time_to_goal_s: reached_goal.then_some(end_s),
         distance_to_goal_m,
@@ -258,6 +248,7 @@ pub fn run(spec: &RunSpec) -> Result<RunOutcome, LabError> {
         peak_force_n: report.peak_force_n,
         duration_s: end_s,
         wall_ms: wall.elapsed().as_secs_f64() * 1e3,
+        ..RunMetrics::of("sim", spec)
     };
     Ok(RunOutcome {
         metrics,
