@@ -421,21 +421,21 @@ fn link(index: usize, text: &str) -> Result<Impairment> {
 
 fn print_summary(summary: &[teleop_tests::lab::sweep::GroupSummary]) {
     println!(
-        "{:<24} {:>9} {:>6} {:>5} {:>8} {:>10} {:>9} {:>9} {:>11}",
-        "condition", "RTT", "remedy", "runs", "success", "contacts", "time s", "path m", "τ rev/min"
+        "{:<24} {:>6} {:>5} {:>8} {:>10} {:>9} {:>9} {:>11}  impairment",
+        "condition", "remedy", "runs", "success", "contacts", "time s", "path m", "F_b rev/min"
     );
     for g in summary {
         println!(
-            "{:<24} {:>9} {:>6} {:>5} {:>8.2} {:>10.2} {:>9} {:>9.1} {:>11.1}",
+            "{:<24} {:>6} {:>5} {:>8.2} {:>10.2} {:>9} {:>9.1} {:>11.1}  {}",
             g.condition,
-            g.impairment,
             if g.remedy { "on" } else { "off" },
             g.runs,
             g.success_rate,
             g.collisions_mean,
             g.time_to_goal_median_s.map_or("-".into(), |t| format!("{t:.1}")),
             g.path_length_median_m,
-            g.torque_reversals_median_per_min
+            g.force_reversals_median_per_min,
+            g.impairment
         );
     }
 }
