@@ -1,6 +1,7 @@
 //! SVG plots of sweeps (metric against delay, one line per condition) and
 //! the seed's Fig. 19 (X_m, velocities and F_b against time).
 
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use sim_robot::plot::PlotError;
 
@@ -84,9 +85,14 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
                 chart.draw_series(LineSeries::new(points.clone(), style))
             }
             .map_err(draw_err)?;
-            drawn
-                .label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+            let labelled = drawn.label(s.name.clone());
+            if s.dashed {
+                labelled.legend(move |(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 18, y)], 5, 3, colour.stroke_width(2))
+                });
+            } else {
+                labelled.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+            }
             chart
                 .draw_series(points.map(|p| Circle::new(p, 3, colour.filled())))
                 .map_err(draw_err)?;
