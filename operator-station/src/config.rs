@@ -70,9 +70,6 @@ pub struct DriveConfig {
     pub netem_seed: Option<u64>,
 }
 
-/// The impairment's seed when none is given: runs are reproducible.
-pub const DEFAULT_NETEM_SEED: u64 = 1;
-
 /// A configuration that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum DriveConfigError {
@@ -195,17 +192,13 @@ impl DriveConfig {
         {
             return Err(invalid("time_limit_s", "must be a positive number of seconds"));
         }
-        let netem = |field, text: &Option<String>| match text {
-            None => Ok(NetemSpec::none()),
-            Some(text) => NetemSpec::load(text).map_err(|e| DriveConfigError::Invalid {
-                field,
-                why: e.to_string(),
-            }),
+        let netem = |field, text: &Option<String>| {
+            NetemSpec::load_optional(text.as_deref()).map_err(|e| invalid(field, &e.to_string()))
         };
         let impairment = LinkImpairment::operator(
             netem("netem_up", &self.netem_up)?,
             netem("netem_down", &self.netem_down)?,
-            self.netem_seed.unwrap_or(DEFAULT_NETEM_SEED),
+            self.netem_seed.unwrap_or(LinkImpairment::DEFAULT_SEED),
         );
         let ms = |v: Option<u64>, default: f64| v.map_or(default, |ms| ms as f64 / 1000.0);
         Ok(DriveSettings {

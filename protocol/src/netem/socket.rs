@@ -70,6 +70,10 @@ pub struct LinkImpairment {
 }
 
 impl LinkImpairment {
+    /// The seed when `--netem-seed` is not given, on both binaries: runs
+    /// are reproducible by default.
+    pub const DEFAULT_SEED: u64 = 1;
+
     /// No impairment.
     pub fn none() -> LinkImpairment {
         LinkImpairment::default()

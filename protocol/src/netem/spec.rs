@@ -95,6 +95,11 @@ impl NetemSpec {
         Ok(spec)
     }
 
+    /// [`NetemSpec::load`] for an optional flag or field: none when absent.
+    pub fn load_optional(text: Option<&str>) -> Result<NetemSpec, NetemError> {
+        text.map_or(Ok(NetemSpec::none()), NetemSpec::load)
+    }
+
     /// The `seed` the string fixes, if it does; it overrides the seed given
     /// to [`Netem::new`](super::Netem::new).
     pub fn seed(&self) -> Option<u64> {

@@ -97,9 +97,6 @@ pub struct ServeConfig {
     pub netem_seed: Option<u64>,
 }
 
-/// The impairment's seed when none is given: runs are reproducible.
-pub const DEFAULT_NETEM_SEED: u64 = 1;
-
 /// The built-in scenario of `serve` and the demo.
 pub const BUILTIN_SCENARIO: &str = include_str!("../../../sim-robot/scenarios/cluttered-room.toml");
 
@@ -311,14 +308,13 @@ impl ServeConfig {
                 ));
             }
         };
-        let netem = |field, text: &Option<String>| match text {
-            None => Ok(NetemSpec::none()),
-            Some(text) => NetemSpec::load(text).map_err(|e| invalid(field, e.to_string())),
+        let netem = |field, text: &Option<String>| {
+            NetemSpec::load_optional(text.as_deref()).map_err(|e| invalid(field, e.to_string()))
         };
         let impairment = LinkImpairment::robot(
             netem("netem_up", &self.netem_up)?,
             netem("netem_down", &self.netem_down)?,
-            self.netem_seed.unwrap_or(DEFAULT_NETEM_SEED),
+            self.netem_seed.unwrap_or(LinkImpairment::DEFAULT_SEED),
         );
         let dial = self
             .dial
