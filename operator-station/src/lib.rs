@@ -9,6 +9,7 @@
 pub mod config;
 pub mod delay;
 pub mod demo;
+pub mod devices;
 pub mod drive;
 pub mod gpp;
 pub mod haptics;
