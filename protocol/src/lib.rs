@@ -1,5 +1,6 @@
 //! The wire between the operator station and the robot daemon.
 //!
+//! - [`can`]: the robot's internal CAN bus: frame map, codec, in-process bus.
 //! - [`operator_to_robot`] and [`robot_to_operator`]: every message, one
 //!   module per direction.
 //! - [`codec`]: the one encode and one decode entry point (postcard), with
@@ -13,6 +14,7 @@
 //! head-of-line blocking); everything else on one reliable bidirectional
 //! stream that the operator opens, whoever dialled.
 
+pub mod can;
 pub mod certs;
 pub mod codec;
 pub mod netem;
