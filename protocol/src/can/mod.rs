@@ -247,15 +247,18 @@ impl NmtState {
 /// What the drive module is doing, as DRIVE_STATUS reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DriveState {
-    /// No command yet since power-up (0); wheels still.
+    /// Wheels still, nothing latched (0): no DRIVE_CMD with enable since
+    /// power-up, or the last command had enable clear.
     Idle,
     /// Following DRIVE_CMD speeds (1).
     Running,
     /// Stopped by its own command watchdog (2): no DRIVE_CMD for 100 ms.
     WatchdogStopped,
-    /// Stopped by DRIVE_STOP or a DRIVE_CMD without enable (3); latched.
+    /// Stopped by DRIVE_STOP (3); latched until a DRIVE_CMD with enable (one
+    /// without enable keeps it stopped).
     Stopped,
-    /// A fault stopped the wheels (4); see the fault bits.
+    /// A fault stopped the wheels (4); see the fault bits. Commands are
+    /// refused until the faults clear, which leaves the drive `Stopped`.
     Fault,
 }
 
