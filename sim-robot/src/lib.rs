@@ -6,7 +6,12 @@
 //! Everything here is a pure core: time is an argument and all randomness
 //! comes from `ChaCha8Rng` seeded by the caller, so a scenario gives the same
 //! numbers on every run.
+//!
+//! [`can_base`] puts the plant, the world and the ring behind the robot's
+//! CAN frame map, so that the daemon's CAN backend can be tested without
+//! hardware.
 
+pub mod can_base;
 pub mod geometry;
 pub mod human;
 pub mod operator;
@@ -16,6 +21,7 @@ pub mod scenario;
 pub mod sonar;
 pub mod world;
 
+pub use can_base::{CanBaseConfig, SimCanBase};
 pub use geometry::Shape;
 pub use operator::{ScriptedOperator, distance_to_polyline};
 pub use plant::{DiffDrive, PlantConfig};

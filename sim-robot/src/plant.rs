@@ -97,6 +97,8 @@ pub struct DiffDrive {
     truth: Pose,
     odom: Pose,
     twist: (f64, f64),
+    /// Wheel travel (right, left) as the encoders measured it, m.
+    encoder_travel: (f64, f64),
     rng: ChaCha8Rng,
 }
 
@@ -109,6 +111,7 @@ impl DiffDrive {
             truth: p,
             odom: p,
             twist: (0.0, 0.0),
+            encoder_travel: (0.0, 0.0),
             rng: ChaCha8Rng::seed_from_u64(seed),
         }
     }
@@ -140,6 +143,8 @@ impl DiffDrive {
         self.twist = (u, omega);
         let (uo, wo) = self.wheel_speeds_to_twist(v_right * enc_r, v_left * enc_l);
         self.odom = self.odom.advance(uo, wo, dt);
+        self.encoder_travel.0 += v_right * enc_r * dt;
+        self.encoder_travel.1 += v_left * enc_l * dt;
     }
 
     /// 1 + sd·N(0, 1); exactly 1 (and no random draw) when sd is 0, so a
@@ -161,6 +166,14 @@ impl DiffDrive {
     /// Pose integrated from the (noisy) encoders.
     pub fn odometry(&self) -> Isometry2<f64> {
         self.odom.to_isometry()
+    }
+
+    /// Cumulative wheel travel (right, left) since creation as the encoders
+    /// measured it (m, forward positive): the same noisy wheel speeds the
+    /// odometry integrates, so counts derived from it agree with
+    /// [`DiffDrive::odometry`], and neither sees slip.
+    pub fn encoder_travel_m(&self) -> (f64, f64) {
+        self.encoder_travel
     }
 
     /// True (u, ω) of the last step, m/s and rad/s.
@@ -188,6 +201,23 @@ mod tests {
     fn sinc_is_continuous() {
         assert!((sinc(1e-4 - 1e-12) - sinc(1e-4 + 1e-12)).abs() < 1e-15);
         assert!((sinc(0.5) - 0.5f64.sin() / 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn encoder_travel_follows_the_encoders_not_the_slip() {
+        let slippy = PlantConfig {
+            slip_sd: 0.2,
+            ..PlantConfig::default()
+        };
+        let mut d = DiffDrive::new(slippy, Isometry2::identity(), 3);
+        for _ in 0..100 {
+            d.step(0.3, -0.1, 0.01);
+        }
+        let (r, l) = d.encoder_travel_m();
+        assert!((r - 0.3).abs() < 1e-12 && (l + 0.1).abs() < 1e-12, "{r} {l}");
+        // Invalid input moves nothing, encoders included.
+        d.step(f64::NAN, 0.1, 0.01);
+        assert_eq!(d.encoder_travel_m(), (r, l));
     }
 
     #[test]
