@@ -8,6 +8,7 @@ use serde::Deserialize;
 use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
 use crate::delay::DelayShaping;
+use crate::devices::joystick::JoystickConfig;
 use crate::drive::Dial;
 use crate::haptics::Saturation;
 use crate::link::HapticConfig;
@@ -31,8 +32,10 @@ pub struct DriveConfig {
     /// The robot's certificate name [default: robot].
     #[arg(long)]
     pub robot_name: Option<String>,
-    /// Stick source: `keyboard`, `script:FILE.csv`, `route:SCENARIO.toml` or
-    /// `model:careful|steady|hasty:SCENARIO.toml` [default: keyboard].
+    /// Stick source: `keyboard`, `evdev:NAME_OR_PATH` (a joystick or
+    /// gamepad, see `operator-station devices`), `script:FILE.csv`,
+    /// `route:SCENARIO.toml` or `model:careful|steady|hasty:SCENARIO.toml`
+    /// [default: keyboard].
     #[arg(long)]
     pub input: Option<String>,
     /// Join as an observer: feedback only, no commands.
@@ -68,6 +71,11 @@ pub struct DriveConfig {
     /// Seed of the impairment's randomness [default: 1].
     #[arg(long)]
     pub netem_seed: Option<u64>,
+    /// The `[joystick]` table: axis map, calibration, deadman and force
+    /// output of an `evdev:` input. File only, no flag.
+    #[arg(skip)]
+    #[serde(default)]
+    pub joystick: Option<JoystickConfig>,
 }
 
 /// A configuration that cannot be used.
@@ -120,6 +128,8 @@ pub struct DriveSettings {
     pub impairment: LinkImpairment,
     /// The delay-aware remedy, if on.
     pub delay_shaping: Option<DelayShaping>,
+    /// Joystick axes, deadman and force output (for `evdev:` inputs).
+    pub joystick: JoystickConfig,
 }
 
 impl DriveConfig {
@@ -154,6 +164,7 @@ impl DriveConfig {
             netem_up: flags.netem_up.or(self.netem_up),
             netem_down: flags.netem_down.or(self.netem_down),
             netem_seed: flags.netem_seed.or(self.netem_seed),
+            joystick: flags.joystick.or(self.joystick),
         }
     }
 
@@ -200,6 +211,8 @@ impl DriveConfig {
             netem("netem_down", &self.netem_down)?,
             self.netem_seed.unwrap_or(LinkImpairment::DEFAULT_SEED),
         );
+        let joystick = self.joystick.unwrap_or_default();
+        crate::devices::evdev::check_config(&joystick).map_err(|e| invalid("joystick", &e.to_string()))?;
         let ms = |v: Option<u64>, default: f64| v.map_or(default, |ms| ms as f64 / 1000.0);
         Ok(DriveSettings {
             dial,
@@ -217,6 +230,7 @@ impl DriveConfig {
             },
             impairment,
             delay_shaping: self.delay_shaping.unwrap_or(false).then(DelayShaping::default),
+            joystick,
         })
     }
 }
@@ -248,6 +262,38 @@ mod tests {
         .to_string();
         assert!(e.contains("saturation"), "{e}");
         assert!(toml::from_str::<DriveConfig>("conect = \"1.2.3.4:5\"").is_err());
+    }
+
+    #[test]
+    fn the_joystick_table_is_checked_when_settled() {
+        let file: DriveConfig = toml::from_str(
+            "connect = \"10.0.0.2:4433\"\n[joystick]\ndeadman = \"BTN_TL\"\nforce = \"off\"\n\
+             [joystick.forward]\naxis = \"ABS_RY\"\ninvert = true\n",
+        )
+        .unwrap();
+        let s = file.settle().unwrap();
+        assert_eq!(s.joystick.deadman.as_deref(), Some("BTN_TL"));
+        assert_eq!(s.joystick.forward.axis, "ABS_RY");
+        assert_eq!(s.joystick.left.axis, "ABS_X", "the untouched axis keeps its default");
+        let plain: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\n").unwrap();
+        assert_eq!(plain.settle().unwrap().joystick, JoystickConfig::default());
+        for (table, needle) in [
+            ("[joystick]\ndeadman = \"BTN_TRIGER\"\n", "BTN_TRIGER"),
+            ("[joystick]\nforce_gain = 1.5\n", "force_gain"),
+            (
+                "[joystick.left]\naxis = \"ABS_X\"\nmin = 10\nmax = 5\ninvert = true\n",
+                "min < centre < max",
+            ),
+        ] {
+            let text = format!("connect = \"10.0.0.2:4433\"\n{table}");
+            let e = toml::from_str::<DriveConfig>(&text)
+                .unwrap()
+                .settle()
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("joystick") && e.contains(needle), "{e}");
+        }
+        assert!(toml::from_str::<DriveConfig>("[joystick]\nforce = \"strong\"\n").is_err());
     }
 
     #[test]

@@ -4,6 +4,8 @@
 //! the operator drives it over QUIC like any other robot.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 use nalgebra::Point2;
 use robot_daemon::serve::config::{BackendChoice, ConfigError, ServeConfig};
@@ -15,6 +17,7 @@ use teleop_protocol::Role;
 use teleop_protocol::certs::{Authority, CertError};
 use teleop_protocol::quic::Identity;
 
+use crate::devices::joystick::JoystickConfig;
 use crate::drive::{Dial, DriveError, DriveOptions, drive};
 use crate::haptics::TerminalIndicator;
 use crate::input::{self, InputError};
@@ -30,6 +33,10 @@ pub struct DemoOptions {
     pub status_line: bool,
     /// End after this long (s).
     pub time_limit_s: Option<f64>,
+    /// Axes, deadman and force output of an `evdev:` input.
+    pub joystick: JoystickConfig,
+    /// Set (by Ctrl-C) to end the session as the input's quit would.
+    pub interrupt: Option<Arc<AtomicBool>>,
 }
 
 /// What a demo run leaves behind.
@@ -88,7 +95,13 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
     let settings = robot_config.settle()?;
     let BackendChoice::Sim { scenario, .. } = &settings.backend;
     let scenario: Scenario = (**scenario).clone();
-    let source = input::open(&options.input, Some(&scenario))?;
+    // A device is opened before anything else starts, so that its errors come first.
+    let opened = input::open_with_haptics(&options.input, Some(&scenario), &options.joystick)?;
+    let source: Box<dyn input::InputSource> = match options.interrupt {
+        Some(flag) => Box::new(input::Interruptible::new(opened.input, flag)),
+        None => opened.input,
+    };
+    let haptic = opened.haptic.unwrap_or_else(|| Box::new(TerminalIndicator::default()));
 
     let ca = Authority::new("teleop demo CA")?;
     let identity = |name: &str| Identity::issued(&ca, name).map_err(|e| DemoError::Identity(e.to_string()));
@@ -106,7 +119,7 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         client_name: "demo operator".into(),
         role: Role::Controller,
         input: source,
-        haptic: Box::new(TerminalIndicator::default()),
+        haptic,
         haptics: HapticConfig::default(),
         status_line: options.status_line,
         time_limit_s: options.time_limit_s,

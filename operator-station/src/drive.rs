@@ -506,7 +506,7 @@ pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
     } else if flags.has(Status::SONAR_STALE) {
         "sonar stale: turn only"
     } else if flags.has(Status::DEADMAN_RELEASED) {
-        "deadman released (hold space)"
+        "deadman released"
     } else {
         "driving"
     };

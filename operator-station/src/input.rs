@@ -1,7 +1,10 @@
 //! Where the stick position X_m comes from, behind one trait: a timed
-//! script, a route follower, the keyboard; joysticks in a later issue.
+//! script, a route follower, the keyboard, an evdev joystick or gamepad
+//! (which may also take τ_b, see [`open_with_haptics`]).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use nalgebra::{Isometry2, Vector2};
 use sim_robot::human::{Camera, HumanOperator, HumanProfile};
@@ -69,10 +72,13 @@ pub trait InputSource: Send {
 pub enum InputError {
     /// Not one of the known forms.
     #[error(
-        "unknown input `{0}`: use `keyboard`, `script:FILE.csv`, `route:SCENARIO.toml` or \
+        "unknown input `{0}`: use `keyboard`, `evdev:NAME_OR_PATH`, `script:FILE.csv`, `route:SCENARIO.toml` or \
          `model:careful|steady|hasty:SCENARIO.toml`"
     )]
     Unknown(String),
+    /// A joystick or gamepad cannot be used.
+    #[error(transparent)]
+    Device(#[from] crate::devices::DeviceError),
     /// The script cannot be read.
     #[error("cannot read script {path}: {source}")]
     Read {
@@ -383,6 +389,69 @@ pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSour
     }
 }
 
+/// An opened input: where X_m comes from and, for a device with motors,
+/// where τ_b goes (`None`: show it on the status line).
+pub struct Opened {
+    /// The stick.
+    pub input: Box<dyn InputSource>,
+    /// The device's own haptic output, if it has one.
+    pub haptic: Option<Box<dyn crate::haptics::HapticSink>>,
+}
+
+/// [`open`], and also devices: `evdev:NAME_OR_PATH` opens a joystick or
+/// gamepad with `joystick`'s axes, deadman and force output.
+pub fn open_with_haptics(
+    spec: &str,
+    scenario: Option<&Scenario>,
+    joystick: &crate::devices::joystick::JoystickConfig,
+) -> Result<Opened, InputError> {
+    if let Some(selector) = spec.strip_prefix("evdev:") {
+        let (input, force) = crate::devices::evdev::open(selector, joystick)?;
+        return Ok(Opened {
+            input: Box::new(input),
+            haptic: force.map(|f| Box::new(f) as Box<dyn crate::haptics::HapticSink>),
+        });
+    }
+    // `serial:PATH`, the seed's serial haptic joystick, goes here:
+    // `crate::devices::serial::open(Path::new(path), &config)` returns the
+    // input and its haptic sink together.
+    Ok(Opened {
+        input: open(spec, scenario)?,
+        haptic: None,
+    })
+}
+
+/// A source that ends the session (as `q` would) once `quit` is set, e.g.
+/// by Ctrl-C: the session then releases the force and brakes the robot
+/// instead of dying mid-command. The keyboard in raw mode sees Ctrl-C as a
+/// key and needs no such help.
+pub struct Interruptible {
+    inner: Box<dyn InputSource>,
+    quit: Arc<AtomicBool>,
+}
+
+impl Interruptible {
+    /// `inner`, ended by `quit`.
+    pub fn new(inner: Box<dyn InputSource>, quit: Arc<AtomicBool>) -> Interruptible {
+        Interruptible { inner, quit }
+    }
+}
+
+impl InputSource for Interruptible {
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+
+    fn sample(&mut self, now_s: f64, view: &View) -> Sample {
+        let mut sample = self.inner.sample(now_s, view);
+        if self.quit.load(Ordering::Relaxed) {
+            sample.actions.push(Action::Quit);
+            sample.stick.deadman = false;
+        }
+        sample
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,6 +469,50 @@ mod tests {
         assert!((stick.x_m - Vector2::new(1.0, -0.25)).norm() < 1e-12);
         let (stick, done) = s.at(3.0);
         assert_eq!((stick, done), (Stick::default(), true));
+    }
+
+    #[test]
+    fn an_interrupted_source_quits_and_drops_the_deadman() {
+        let s = script("t_s,x,y,deadman\n0,0.5,0,1\n10,0.5,0,1\n").unwrap();
+        let quit = Arc::new(AtomicBool::new(false));
+        let mut i = Interruptible::new(Box::new(s), quit.clone());
+        let view = View {
+            pose: None,
+            pose_time_s: None,
+            force: Vector2::zeros(),
+            torque: Vector2::zeros(),
+            k_m: 1.0,
+        };
+        let a = i.sample(1.0, &view);
+        assert!(a.stick.deadman && a.actions.is_empty());
+        quit.store(true, Ordering::Relaxed);
+        let b = i.sample(1.1, &view);
+        assert_eq!(b.actions, vec![Action::Quit]);
+        assert!(!b.stick.deadman);
+        assert!(i.describe().contains("s.csv"));
+    }
+
+    #[test]
+    fn an_evdev_input_that_is_not_there_is_a_device_error() {
+        let e = open_with_haptics(
+            "evdev:/nonexistent/event42",
+            None,
+            &crate::devices::joystick::JoystickConfig::default(),
+        )
+        .err()
+        .expect("no such device")
+        .to_string();
+        assert!(
+            e.contains("/nonexistent/event42") && e.contains("operator-station devices"),
+            "{e}"
+        );
+        assert!(
+            open("evdev-ish", None)
+                .err()
+                .expect("unknown")
+                .to_string()
+                .contains("evdev:NAME_OR_PATH")
+        );
     }
 
     #[test]

@@ -2,11 +2,17 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use operator_station::config::DriveConfig;
 use operator_station::demo::{self, DemoOptions};
+use operator_station::devices::evdev;
+use operator_station::devices::force::{FfEffect, ForceKind};
+use operator_station::devices::joystick::JoystickConfig;
+use operator_station::devices::listing;
 use operator_station::drive::{DriveOptions, drive_impaired};
 use operator_station::haptics::TerminalIndicator;
 use operator_station::input;
@@ -32,11 +38,51 @@ enum Command {
     Demo(DemoArgs),
     /// Drive (or observe) a robot daemon over QUIC.
     Drive(Box<DriveArgs>),
+    /// List the input devices (joysticks, gamepads …) with their axes,
+    /// buttons and force feedback, or calibrate one.
+    Devices(DevicesArgs),
+    /// Play a force on a joystick (or rumble a gamepad) to check force
+    /// output, then stop and erase it.
+    TestForce(TestForceArgs),
+}
+
+#[derive(clap::Args)]
+struct DevicesArgs {
+    /// Record this device's axis ranges and rest points while you move the
+    /// stick, then print a [joystick] snippet (NAME or PATH, as in `--input evdev:…`).
+    #[arg(long, value_name = "DEVICE")]
+    calibrate: Option<String>,
+    /// How long to record for --calibrate (s).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// A drive configuration whose [joystick] table names the axes to calibrate.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct TestForceArgs {
+    /// The device: NAME (exact, or part of it) or PATH, as in `--input evdev:…`.
+    device: String,
+    /// Direction of the force on the stick (degrees): 0 forward (away from
+    /// you), 90 left, 180 back, 270 right.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    direction: f64,
+    /// Strength, 0…1 of the device's full force (times force_gain).
+    #[arg(long, default_value_t = 0.5)]
+    level: f64,
+    /// How long to play it (s, at most 60).
+    #[arg(long, default_value_t = 2.0)]
+    seconds: f64,
+    /// A drive configuration whose [joystick] table sets force mode, gain and inversion.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
 struct DemoArgs {
-    /// Stick source: `keyboard`, `route` (the scenario's route, no human),
+    /// Stick source: `keyboard`, `evdev:NAME_OR_PATH` (a joystick or
+    /// gamepad, see `devices`), `route` (the scenario's route, no human),
     /// `model:careful|steady|hasty` (a simulated person with a narrow,
     /// delayed camera), `script:FILE.csv` (timed stick positions) or
     /// `route:SCENARIO.toml`.
@@ -60,6 +106,9 @@ struct DemoArgs {
     /// No live status line.
     #[arg(long)]
     quiet: bool,
+    /// A drive configuration whose [joystick] table to use with `--input evdev:…`.
+    #[arg(long)]
+    joystick_config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -82,8 +131,21 @@ fn main() -> ExitCode {
     let quiet = match &cli.command {
         Command::Demo(a) => a.quiet,
         Command::Drive(a) => a.quiet,
+        Command::Devices(_) | Command::TestForce(_) => false,
     };
     init_logging(&cli.log_format, if quiet { "info" } else { "warn" }, !quiet);
+    // The device commands need no runtime.
+    let device_result = match &cli.command {
+        Command::Devices(args) => Some(devices_command(args)),
+        Command::TestForce(args) => Some(test_force_command(args).map(|()| ExitCode::SUCCESS)),
+        _ => None,
+    };
+    if let Some(result) = device_result {
+        return result.unwrap_or_else(|e| {
+            eprintln!("error: {}", causes(&e));
+            ExitCode::from(2)
+        });
+    }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -99,6 +161,8 @@ fn main() -> ExitCode {
         match cli.command {
             Command::Demo(args) => demo_command(args).await,
             Command::Drive(args) => drive_command(*args).await,
+            // Handled above.
+            Command::Devices(_) | Command::TestForce(_) => Ok(()),
         }
     });
     match result {
@@ -111,6 +175,7 @@ fn main() -> ExitCode {
 }
 
 async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
+    let joystick = joystick_config(args.joystick_config.as_deref())?;
     let outcome = demo::run(DemoOptions {
         robot: ServeConfig {
             scenario: args.scenario,
@@ -121,6 +186,8 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
         input: args.input,
         status_line: !args.quiet,
         time_limit_s: args.time_limit,
+        joystick,
+        interrupt: Some(interrupt_flag()),
     })
     .await?;
     let json = serde_json::to_string_pretty(&outcome)?;
@@ -153,13 +220,16 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
         None => DriveConfig::default(),
     };
     let settings = file.overridden_by(args.flags).settle()?;
+    // The input first: a missing joystick is said before any network setup.
+    let opened = input::open_with_haptics(&settings.input, None, &settings.joystick)?;
+    let source = Box::new(input::Interruptible::new(opened.input, interrupt_flag()));
+    let haptic = opened.haptic.unwrap_or_else(|| Box::new(TerminalIndicator::default()));
     let identity = Identity::load(&settings.certs, &settings.name)?;
     let role = if settings.observe {
         Role::Observer
     } else {
         Role::Controller
     };
-    let source = input::open(&settings.input, None)?;
     let impairment = &settings.impairment;
     if !impairment.is_none() {
         let spec = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
@@ -177,7 +247,7 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             client_name: settings.name.clone(),
             role,
             input: source,
-            haptic: Box::new(TerminalIndicator::default()),
+            haptic,
             haptics: settings.haptics,
             status_line: !args.quiet,
             time_limit_s: settings.time_limit_s,
@@ -201,6 +271,109 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?
         }
         None => println!("{json}"),
+    }
+    Ok(())
+}
+
+/// A flag that the first Ctrl-C sets (the session then ends cleanly: force
+/// released, robot braked) and a second one turns into an exit.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let set = flag.clone();
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            tracing::warn!("Ctrl-C: ending the session (press again to exit at once)");
+            set.store(true, Ordering::Relaxed);
+            if tokio::signal::ctrl_c().await.is_ok() {
+                std::process::exit(130);
+            }
+        }
+    });
+    flag
+}
+
+/// The [joystick] table of a drive configuration file, or the defaults.
+fn joystick_config(path: Option<&std::path::Path>) -> anyhow::Result<JoystickConfig> {
+    let Some(path) = path else {
+        return Ok(JoystickConfig::default());
+    };
+    let joystick = DriveConfig::load(path)?.joystick.unwrap_or_default();
+    evdev::check_config(&joystick).with_context(|| format!("{}", path.display()))?;
+    Ok(joystick)
+}
+
+/// `devices`: the listing (exit 1 when there is nothing to list), or a calibration.
+fn devices_command(args: &DevicesArgs) -> anyhow::Result<ExitCode> {
+    if let Some(device) = &args.calibrate {
+        let config = joystick_config(args.config.as_deref())?;
+        let snippet = evdev::calibrate(device, &config, args.seconds, &mut |text| eprintln!("{text}"))?;
+        println!("{snippet}");
+        eprintln!("Paste this into the drive configuration (see deploy/operator.toml).");
+        return Ok(ExitCode::SUCCESS);
+    }
+    let list = evdev::list_devices();
+    if list.devices.is_empty() {
+        eprintln!("{}", listing::no_devices_message(list.dir_exists));
+        return Ok(ExitCode::from(1));
+    }
+    for device in &list.devices {
+        println!("{device}");
+    }
+    println!(
+        "Drive with one: --input evdev:PATH or --input \"evdev:NAME\"; check its force with `operator-station test-force NAME`."
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `test-force`: plays, stops, erases, and says what it did.
+fn test_force_command(args: &TestForceArgs) -> anyhow::Result<()> {
+    let config = joystick_config(args.config.as_deref())?;
+    let spec = evdev::ForceTestSpec {
+        direction_deg: args.direction,
+        level: args.level,
+        seconds: args.seconds,
+    };
+    let r = evdev::test_force(&args.device, &config, spec, &mut |name| {
+        eprintln!(
+            "Playing a force on `{name}` for {:.1} s: hold the stick lightly.",
+            args.seconds
+        )
+    })?;
+    let what = match (r.kind, r.effect) {
+        (ForceKind::Constant, FfEffect::Constant { direction, level }) => format!(
+            "a constant force (FF_CONSTANT) towards {:.0}° (0 forward, 90 left) = kernel direction {direction:#06x}, \
+             level {level} of 32767",
+            args.direction.rem_euclid(360.0)
+        ),
+        (_, FfEffect::Rumble { strong, weak }) => {
+            format!("rumble (FF_RUMBLE, the device has no constant force): strong {strong}, weak {weak} of 65535")
+        }
+        (kind, effect) => format!("{kind:?} {effect:?}"),
+    };
+    println!(
+        "`{}` ({}): played {what} for {:.1} s in {} updates; {} and erased it.",
+        r.device,
+        r.path.display(),
+        r.seconds,
+        r.stats.sets,
+        if r.stats.stops > 0 {
+            "stopped"
+        } else {
+            "never started, so nothing to stop,"
+        },
+    );
+    if !r.stats.errors.is_empty() {
+        anyhow::bail!(
+            "force output failed on {}: {}",
+            r.path.display(),
+            r.stats.errors.join("; ")
+        );
+    }
+    if args.direction.rem_euclid(360.0) == 0.0 && r.kind == ForceKind::Constant {
+        println!(
+            "The stick should have been pushed forward (away from you). If it was pulled back, set \
+             invert_force_forward = true in [joystick]; likewise left (--direction 90) with invert_force_left."
+        );
     }
     Ok(())
 }

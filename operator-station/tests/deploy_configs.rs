@@ -33,6 +33,61 @@ fn deploy_operator_toml_netem_example_parses_when_uncommented() {
     assert!(!settings.impairment.is_none());
 }
 
+/// The commented-out [joystick] example is valid too, once uncommented, and
+/// settles into what it says.
+#[test]
+fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let start = text.find("# [joystick]\n").expect("the example [joystick] table");
+    let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
+    let uncommented: String = text[..start]
+        .lines()
+        .chain(
+            text[start..]
+                .lines()
+                .map(|l| l.strip_prefix("# ").filter(|l| is_toml(l)).unwrap_or(l)),
+        )
+        .collect::<Vec<_>>()
+        .join("\n");
+    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    let j = config.settle().unwrap_or_else(|e| panic!("{e}")).joystick;
+    assert_eq!(j.deadman.as_deref(), Some("BTN_TRIGGER"));
+    assert_eq!(j.force_gain, 0.8);
+    assert_eq!(
+        (j.forward.min, j.forward.centre, j.forward.max),
+        (Some(0), Some(512), Some(1023))
+    );
+    assert_eq!((j.forward.expo, j.forward.invert), (0.2, true));
+    assert_eq!((j.left.axis.as_str(), j.left.min), ("ABS_X", None));
+}
+
+/// The udev rule the permission errors point to is shipped, and each rule
+/// in it grants read/write to a group on what it matches.
+#[test]
+fn the_udev_rule_the_errors_point_to_exists_and_grants_read_write() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/99-teleop-joystick.rules");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let rules: Vec<&str> = text
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+        .collect();
+    assert_eq!(rules.len(), 2, "{rules:?}");
+    assert!(rules[0].contains("SUBSYSTEM==\"input\"") && rules[0].contains("ENV{ID_INPUT_JOYSTICK}==\"1\""));
+    assert!(rules[1].contains("SUBSYSTEM==\"tty\"") && rules[1].contains("ttyACM") && rules[1].contains("ttyUSB"));
+    for rule in rules {
+        assert!(
+            rule.contains("MODE=\"0660\"") && rule.contains("GROUP=\"teleop\""),
+            "{rule}"
+        );
+    }
+    let message = operator_station::devices::DeviceError::PermissionDenied {
+        path: "/dev/input/event5".into(),
+    }
+    .to_string();
+    assert!(message.contains("deploy/99-teleop-joystick.rules"), "{message}");
+}
+
 #[test]
 fn the_shipped_example_script_parses() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/example.csv");

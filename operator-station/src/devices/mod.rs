@@ -4,6 +4,10 @@
 //! glue that opens files under `/dev`.
 
 pub mod calibration;
+pub mod evdev;
+pub mod force;
+pub mod joystick;
+pub mod listing;
 
 use std::path::PathBuf;
 
@@ -21,6 +25,18 @@ pub enum DeviceError {
         /// The device file.
         path: PathBuf,
     },
+    /// More than one device matches a name.
+    #[error(
+        "`{selector}` matches {} devices: {}; give the whole name or the path (a /dev/input/by-id/ link stays the same across replugs)",
+        candidates.len(),
+        candidates.join(", ")
+    )]
+    Ambiguous {
+        /// What the user gave.
+        selector: String,
+        /// Each match, as `path "name"`.
+        candidates: Vec<String>,
+    },
     /// The device went away while in use.
     #[error("{0} was unplugged")]
     Unplugged(String),
@@ -31,6 +47,26 @@ pub enum DeviceError {
         device: String,
         /// The axis, button or force effect.
         what: String,
+    },
+    /// An axis or button name in the configuration is not an evdev code.
+    #[error(
+        "`{name}` is not an evdev {what} code: use a name such as {example} (see `operator-station devices`) or a number"
+    )]
+    UnknownCode {
+        /// `axis` or `button`.
+        what: &'static str,
+        /// What the configuration says.
+        name: String,
+        /// A valid name of that kind.
+        example: &'static str,
+    },
+    /// A `[joystick]` value is not allowed.
+    #[error("[joystick] `{field}`: {why}")]
+    Config {
+        /// The field.
+        field: &'static str,
+        /// What is allowed.
+        why: String,
     },
     /// The calibration in the configuration is wrong.
     #[error("calibration of {axis}: {source}")]
