@@ -41,8 +41,8 @@ use super::force::{
     EFFECT_LENGTH_MS, FfCommand, FfEffect, ForceKind, ForceMapping, ForceUpdater, Rendered, UpdatePolicy,
 };
 use super::joystick::{
-    AxisMap, CalibrationRecorder, DeadmanState, JoystickConfig, JoystickEvent, JoystickMap, JoystickState,
-    JoystickStatus, ReportedRange, SnippetAxes,
+    AxisMap, CalibrationRecorder, JoystickConfig, JoystickEvent, JoystickMap, JoystickState, JoystickStatus,
+    ReportedRange, SnippetAxes,
 };
 use super::listing::{self, Access, AxisInfo, Candidate, DeviceId, DeviceInfo, Selector};
 use crate::haptics::HapticSink;
@@ -110,7 +110,12 @@ pub fn open_with(
     let device_name = info.name.clone().unwrap_or_else(|| path.display().to_string());
     let force_device = match kind {
         // Force output needs write access; input alone would not.
-        Some(_) => Some(backend.open_force(&path)?),
+        Some(_) => Some(backend.open_force(&path).map_err(|e| match e {
+            DeviceError::PermissionDenied { path } if info.access == Access::ReadOnly => {
+                DeviceError::NoWriteAccess { path }
+            }
+            other => other,
+        })?),
         None => {
             if config.force != super::force::ForceMode::Off {
                 tracing::warn!(device = %device_name, "the device has no force feedback: τ_b is shown on the status line only");
@@ -1243,22 +1248,13 @@ impl ForceDevice for EvdevEffect {
     }
 }
 
-/// For the status line and logs: the deadman's state in words.
-pub fn describe_status(status: JoystickStatus) -> String {
-    match status {
-        JoystickStatus::Connected(DeadmanState::Held) => "deadman held".into(),
-        JoystickStatus::Connected(DeadmanState::Released) => "deadman released".into(),
-        JoystickStatus::Connected(DeadmanState::MustRepress) => "replugged: release and press the deadman".into(),
-        JoystickStatus::Unplugged { for_s } => format!("unplugged {for_s:.1} s ago"),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use std::collections::VecDeque;
 
     use super::*;
     use crate::devices::force::ForceMode;
+    use crate::devices::joystick::DeadmanState;
 
     const ABS_X: u16 = 0x00;
     const ABS_Y: u16 = 0x01;
@@ -1349,7 +1345,10 @@ mod tests {
             Ok((Box::new(FakeEvents(self.clone())), w.initial.clone()))
         }
 
-        fn open_force(&self, _path: &Path) -> Result<Box<dyn ForceDevice>, DeviceError> {
+        fn open_force(&self, path: &Path) -> Result<Box<dyn ForceDevice>, DeviceError> {
+            if self.world().info.as_ref().is_some_and(|i| i.access == Access::ReadOnly) {
+                return Err(DeviceError::PermissionDenied { path: path.into() });
+            }
             self.world().calls.push("open".into());
             Ok(Box::new(FakeForce(self.clone())))
         }
@@ -1804,6 +1803,40 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("Fake FF Stick") && e.contains("force feedback"), "{e}");
+    }
+
+    #[test]
+    fn a_read_only_device_says_force_needs_write_access_unless_force_is_off() {
+        let fake = Fake::default();
+        {
+            let mut w = fake.world();
+            w.present = true;
+            w.info = Some(DeviceInfo {
+                access: Access::ReadOnly,
+                ..stick_info()
+            });
+        }
+        let e = open_with(
+            Arc::new(fake.clone()),
+            &Selector::Name("fake".into()),
+            &JoystickConfig::default(),
+        )
+        .err()
+        .expect("no force output without write access");
+        assert!(matches!(e, DeviceError::NoWriteAccess { .. }), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.contains("/dev/input/event7") && text.contains("force = \"off\""),
+            "{text}"
+        );
+        let off = JoystickConfig {
+            force: ForceMode::Off,
+            ..JoystickConfig::default()
+        };
+        let (_input, force) =
+            open_with(Arc::new(fake.clone()), &Selector::Name("fake".into()), &off).unwrap_or_else(|e| panic!("{e}"));
+        assert!(force.is_none());
+        assert_eq!(fake.world().opens, 1, "input alone works read-only");
     }
 
     #[test]

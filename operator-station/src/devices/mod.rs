@@ -1,7 +1,14 @@
 //! Real operator devices: evdev joysticks and gamepads (with force feedback
 //! where they have it) and the seed's serial haptic joystick. Pure parts
 //! (calibration, force mappings, the serial protocol) are separate from the
-//! glue that opens files under `/dev`.
+//! glue that opens files under `/dev`:
+//!
+//! - pure: [`calibration`] (counts → −1…1), [`joystick`] (events → stick,
+//!   the deadman's rules, the `[joystick]` table), [`force`] (τ_b → an
+//!   `FF_CONSTANT` or rumble effect, and when to send it), [`listing`]
+//!   (what `operator-station devices` prints, choosing a device by name);
+//! - glue: [`evdev`] (`/dev/input/event*`: reader and force threads,
+//!   hot-plug, `devices`, `--calibrate` and `test-force`).
 
 pub mod calibration;
 pub mod evdev;
@@ -22,6 +29,15 @@ pub enum DeviceError {
         "permission denied opening {path}: install deploy/99-teleop-joystick.rules (see README \"Devices\") or add yourself to the `input` group"
     )]
     PermissionDenied {
+        /// The device file.
+        path: PathBuf,
+    },
+    /// The device can be read but not written, and force output needs writing.
+    #[error(
+        "{path} is read-only for this user, and force output needs write access: install \
+         deploy/99-teleop-joystick.rules (see README \"Devices\"), or set force = \"off\" in [joystick] to drive without force"
+    )]
+    NoWriteAccess {
         /// The device file.
         path: PathBuf,
     },
