@@ -1,9 +1,20 @@
 //! Real operator devices: evdev joysticks and gamepads (with force feedback
 //! where they have it) and the seed's serial haptic joystick. Pure parts
 //! (calibration, force mappings, the serial protocol) are separate from the
-//! glue that opens files under `/dev`.
+//! glue that opens files under `/dev`:
+//!
+//! - pure: [`calibration`] (counts → −1…1), [`joystick`] (events → stick,
+//!   the deadman's rules, the `[joystick]` table), [`force`] (τ_b → an
+//!   `FF_CONSTANT` or rumble effect, and when to send it), [`listing`]
+//!   (what `operator-station devices` prints, choosing a device by name);
+//! - glue: [`evdev`] (`/dev/input/event*`: reader and force threads,
+//!   hot-plug, `devices`, `--calibrate` and `test-force`).
 
 pub mod calibration;
+pub mod evdev;
+pub mod force;
+pub mod joystick;
+pub mod listing;
 
 use std::path::PathBuf;
 
@@ -21,6 +32,27 @@ pub enum DeviceError {
         /// The device file.
         path: PathBuf,
     },
+    /// The device can be read but not written, and force output needs writing.
+    #[error(
+        "{path} is read-only for this user, and force output needs write access: install \
+         deploy/99-teleop-joystick.rules (see README \"Devices\"), or set force = \"off\" in [joystick] to drive without force"
+    )]
+    NoWriteAccess {
+        /// The device file.
+        path: PathBuf,
+    },
+    /// More than one device matches a name.
+    #[error(
+        "`{selector}` matches {} devices: {}; give the whole name or the path (a /dev/input/by-id/ link stays the same across replugs)",
+        candidates.len(),
+        candidates.join(", ")
+    )]
+    Ambiguous {
+        /// What the user gave.
+        selector: String,
+        /// Each match, as `path "name"`.
+        candidates: Vec<String>,
+    },
     /// The device went away while in use.
     #[error("{0} was unplugged")]
     Unplugged(String),
@@ -31,6 +63,26 @@ pub enum DeviceError {
         device: String,
         /// The axis, button or force effect.
         what: String,
+    },
+    /// An axis or button name in the configuration is not an evdev code.
+    #[error(
+        "`{name}` is not an evdev {what} code: use a name such as {example} (see `operator-station devices`) or a number"
+    )]
+    UnknownCode {
+        /// `axis` or `button`.
+        what: &'static str,
+        /// What the configuration says.
+        name: String,
+        /// A valid name of that kind.
+        example: &'static str,
+    },
+    /// A `[joystick]` value is not allowed.
+    #[error("[joystick] `{field}`: {why}")]
+    Config {
+        /// The field.
+        field: &'static str,
+        /// What is allowed.
+        why: String,
     },
     /// The calibration in the configuration is wrong.
     #[error("calibration of {axis}: {source}")]
