@@ -501,6 +501,8 @@ pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
         "robot shutting down"
     } else if s.feedback_age_s.is_none_or(|a| a > 0.5) {
         "NO FEEDBACK"
+    } else if flags.has(Status::BASE_FAULT) {
+        "BASE FAULT: robot braked (see its log)"
     } else if flags.has(Status::WATCHDOG) {
         "watchdog stop"
     } else if flags.has(Status::SONAR_STALE) {

@@ -154,6 +154,21 @@ mod tests {
         assert!(bytes.len() < 300, "feedback is {} bytes", bytes.len());
     }
 
+    /// The status bits go on the wire as one varint before the counters: a
+    /// new bit changes no existing message's bytes (an older operator shows
+    /// the bits it knows), and the new bit's bytes are these.
+    #[test]
+    fn golden_base_fault_status_bytes() {
+        let f = Feedback {
+            status: Status(Status::BASE_FAULT),
+            ..feedback()
+        };
+        let bytes = encode(&down::Datagram::Feedback(f), MAX_DATAGRAM_BYTES).unwrap();
+        assert_eq!(hex(&bytes[bytes.len() - 9..]), "800200000000000000");
+        let plain = encode(&down::Datagram::Feedback(feedback()), MAX_DATAGRAM_BYTES).unwrap();
+        assert_eq!(hex(&plain[plain.len() - 8..]), "1000000000000000");
+    }
+
     #[test]
     fn round_trips() {
         let d = up::Datagram::Command(command());

@@ -172,6 +172,10 @@ impl Status {
     /// The wheel command is still: translation and turn rate both under
     /// 1 mm/s and 1 mrad/s (what the base reports may lag by its own response).
     pub const STOPPED: u16 = 1 << 7;
+    /// The base reports a fault (a silent module, a CAN bus error, a module
+    /// in fault): braking or stopped whatever the operator asks; once it
+    /// clears, release the deadman once to drive again.
+    pub const BASE_FAULT: u16 = 1 << 8;
 
     /// Whether `bit` is set.
     pub fn has(self, bit: u16) -> bool {

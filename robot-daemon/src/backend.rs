@@ -1,5 +1,5 @@
-//! The base the daemon drives, behind one trait: the simulator now, the CAN
-//! base later. The code above it does not know which it has.
+//! The base the daemon drives, behind one trait: the simulator here, the
+//! CAN base in [`crate::can`]. The code above it does not know which it has.
 
 use nalgebra::{Isometry2, Point2};
 use sim_robot::plant::DiffDrive;
@@ -7,6 +7,8 @@ use sim_robot::scenario::Scenario;
 use sim_robot::sonar::{InvalidSonarConfig, SonarRing};
 use sim_robot::world::World;
 
+use crate::can::CanCounters;
+use crate::core::fault::BaseFault;
 use crate::core::servo::DriveCommand;
 use crate::core::sonar::SonarLayout;
 use crate::core::supervisor::{Scan, Sensors};
@@ -35,6 +37,23 @@ pub trait Backend: Send {
     fn truth(&self) -> Option<Isometry2<f64>> {
         None
     }
+
+    /// The base's faults and counters, where the backend watches for them
+    /// (the CAN base).
+    fn health(&self) -> Option<BaseHealth> {
+        None
+    }
+}
+
+/// What a backend that watches its base reports besides [`Sensors`]: for
+/// telemetry and the loop's final report.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct BaseHealth {
+    /// Every fault active now, most important first; the first is the one
+    /// [`Sensors::fault`] carries.
+    pub faults: Vec<BaseFault>,
+    /// Counts since the backend started.
+    pub counters: CanCounters,
 }
 
 /// A scenario of `sim-robot` run live: the plant integrates the held wheel
@@ -121,6 +140,7 @@ impl Backend for SimBackend {
             odometry: self.plant.odometry(),
             scan: self.scan.as_ref(),
             contacts: self.contacts,
+            fault: None,
         }
     }
 

@@ -19,6 +19,7 @@
 //!   configured.
 
 use nalgebra::{Isometry2, Point2, Vector2};
+use robot_daemon::core::fault::{BaseFault, BaseModule};
 use robot_daemon::core::profile::Profile;
 use robot_daemon::core::servo::DriveCommand;
 use robot_daemon::core::session::{Rejection, SessionId};
@@ -115,6 +116,8 @@ struct Rig {
     last_sent: Option<(Command, f64)>,
     contacts: u32,
     touching: bool,
+    /// What the base reports as its fault each tick.
+    fault: Option<BaseFault>,
     t1: f64,
     t3: f64,
     ticks_per_scan: u64,
@@ -156,6 +159,7 @@ impl Rig {
             last_sent: None,
             contacts: 0,
             touching: false,
+            fault: None,
             t1,
             t3,
             ticks_per_scan: (t2 / t1).round() as u64,
@@ -213,6 +217,7 @@ impl Rig {
                 odometry: self.plant.odometry(),
                 scan: Some(&self.scan),
                 contacts: self.contacts,
+                fault: self.fault,
             },
         );
         let status = self.sup.feedback(now).status;
@@ -803,6 +808,50 @@ fn estop_latches_until_the_controller_resets_and_a_new_command_arrives() {
         "the robot should drive after the reset: {:?}",
         end.drive
     );
+}
+
+/// A base fault (a CAN module gone silent, say) brakes whatever the
+/// operator asks, shows in the status, and when it clears the robot stays
+/// still until the deadman has been released once: a stick held through
+/// the fault does not restart the robot.
+#[test]
+fn a_base_fault_brakes_and_needs_the_deadman_released_once_it_clears() {
+    let mut rig = Rig::free_space();
+    let t1 = rig.t1;
+    let cruise = rig.run(3.0, Some([0.8, 0.0]));
+    let last = *cruise.last().expect("three seconds of ticks");
+    assert!(last.tick.drive.u > 0.5, "not driving: {:?}", last.tick.drive);
+
+    rig.fault = Some(BaseFault::Silent(BaseModule::Drive));
+    let from = rig.now();
+    let faulted = rig.run(2.0, Some([0.8, 0.0]));
+    let allowed = last.tick.drive.u / stop_decel() + 2.0 * t1;
+    assert_still_by(&faulted, from, allowed, "base fault");
+    assert_brakes_gently(&last, &faulted, stop_decel(), t1);
+    for s in &faulted {
+        assert_eq!(s.tick.stop, Some(StopReason::BaseFault), "at {:.2} s", s.t);
+        assert!(s.status.has(Status::BASE_FAULT), "BASE_FAULT bit clear at {:.2} s", s.t);
+    }
+
+    // The fault clears; the operator still holds the stick.
+    rig.fault = None;
+    let held = rig.run(1.0, Some([0.8, 0.0]));
+    for s in &held {
+        assert!(s.still(), "moved under a held stick after the fault at {:.2} s", s.t);
+        assert_eq!(s.tick.stop, Some(StopReason::Deadman), "at {:.2} s", s.t);
+        assert!(!s.status.has(Status::BASE_FAULT), "BASE_FAULT bit set at {:.2} s", s.t);
+    }
+    // Released once, then held: it drives.
+    for _ in 0..rig.ticks_per_command * 2 {
+        if rig.command_due() {
+            assert_eq!(rig.send([0.8, 0.0], false), Ok(()));
+        }
+        assert!(rig.advance().still());
+    }
+    let moving = rig.run(1.0, Some([0.8, 0.0]));
+    let end = moving.last().expect("a second of ticks").tick;
+    assert_eq!(end.stop, None);
+    assert!(end.drive.u > 0.3, "should drive after the fault: {:?}", end.drive);
 }
 
 // 6. Leaving and the lease --------------------------------------------------

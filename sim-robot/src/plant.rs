@@ -70,6 +70,15 @@ impl Pose {
     }
 }
 
+/// `pose` moved by a constant translation speed `u` and turn rate `omega`
+/// for `dt`: eq 8–9 integrated in closed form (the exact arc, straight as
+/// ω → 0), heading wrapped to (−π, π]. The plant steps with it, and the
+/// CAN backend's odometry integrates encoder increments with it (u = Δs,
+/// ω = Δθ, dt = 1), so the two agree to rounding on the same wheel motion.
+pub fn advance_pose(pose: &Isometry2<f64>, u: f64, omega: f64, dt: f64) -> Isometry2<f64> {
+    Pose::from_isometry(pose).advance(u, omega, dt).to_isometry()
+}
+
 /// sin(x)/x, with its Taylor series near 0.
 fn sinc(x: f64) -> f64 {
     if x.abs() < 1e-4 {

@@ -9,6 +9,7 @@
 pub mod avoidance;
 pub mod dap;
 pub mod detect;
+pub mod fault;
 pub mod gains;
 pub mod guard;
 pub mod impedance;

@@ -11,7 +11,9 @@
 //! the next valid command, and a robot stopped for stale sonar may still
 //! turn on the spot. A robot held still by the avoidance can always back
 //! off or turn away (see [`super::servo`]). Only the e-stop holds it still
-//! until a controller resets it and lets go of the deadman once.
+//! until a controller resets it and lets go of the deadman once, and a base
+//! fault (see [`super::fault`]) until the base reports none and the
+//! controller has let go of the deadman once.
 
 use std::collections::HashSet;
 
@@ -24,6 +26,7 @@ use teleop_protocol::{MAX_RANGES, MAX_VECTORS, Role, WIRE_VERSION, micros};
 
 use super::avoidance::{self, UnknownMethod};
 use super::dap::{Dap, DapInput, OperatorCommand};
+use super::fault::BaseFault;
 use super::gains::GainChangeError;
 use super::guard::{ApproachGuard, SpeedEnvelope};
 use super::impedance::{VirtualDynamics, attraction_dynamics};
@@ -129,6 +132,11 @@ pub struct Sensors<'a> {
     pub scan: Option<&'a Scan>,
     /// Contact onsets so far (bumpers; the simulator's ground truth).
     pub contacts: u32,
+    /// Why the base cannot be trusted to move, if it cannot (the most
+    /// important of its faults; the backend keeps the full list). While one
+    /// is reported the robot brakes, and when it clears the operator must
+    /// release the deadman once before the robot moves again.
+    pub fault: Option<BaseFault>,
 }
 
 /// Why the robot is stopping, most important first.
@@ -138,6 +146,9 @@ pub enum StopReason {
     ShuttingDown,
     /// E-stop latched.
     EStop,
+    /// The base reports a fault (a silent module, a bus error, a module in
+    /// fault): whatever the operator asks, the robot brakes.
+    BaseFault,
     /// No controller holds the lease.
     NoController,
     /// No valid command within `command_timeout`.
@@ -212,6 +223,7 @@ pub struct Supervisor {
     planned_scan_s: Option<f64>,
     last_stop: Option<StopReason>,
     sonar_stale: bool,
+    base_fault: Option<BaseFault>,
 }
 
 impl Supervisor {
@@ -272,6 +284,7 @@ impl Supervisor {
             planned_scan_s: None,
             last_stop: Some(StopReason::NoController),
             sonar_stale: true,
+            base_fault: None,
             config,
         })
     }
@@ -451,6 +464,13 @@ impl Supervisor {
         self.last_tick_s = Some(now_s);
         self.pose = sensors.odometry;
         self.counters.contacts = sensors.contacts;
+        if sensors.fault.is_some() && self.base_fault.is_none() {
+            // When the fault clears the stick may still be held: the robot
+            // stays still until the deadman has been released once, as after
+            // an e-stop reset.
+            self.armed = false;
+        }
+        self.base_fault = sensors.fault;
         if let Some(scan) = sensors.scan
             && self.scan.as_ref().is_none_or(|s| s.taken_at_s != scan.taken_at_s)
         {
@@ -560,6 +580,7 @@ impl Supervisor {
             .with(Status::DAP_FAULT, self.dap_fault)
             .with(Status::SHUTTING_DOWN, self.shutting_down)
             .with(Status::STOPPED, self.is_still())
+            .with(Status::BASE_FAULT, self.base_fault.is_some())
     }
 
     /// The counters now.
@@ -572,6 +593,8 @@ impl Supervisor {
             Some(StopReason::ShuttingDown)
         } else if self.estop {
             Some(StopReason::EStop)
+        } else if self.base_fault.is_some() {
+            Some(StopReason::BaseFault)
         } else if !self.lease.is_held() {
             Some(StopReason::NoController)
         } else if self.watchdog.tripped(now_s) {

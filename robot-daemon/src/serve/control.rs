@@ -21,7 +21,7 @@ use teleop_protocol::robot_to_operator::{self as down, Feedback, Reject, Welcome
 use teleop_protocol::{MAX_DATAGRAM_BYTES, Role};
 use tokio::sync::{oneshot, watch};
 
-use crate::backend::Backend;
+use crate::backend::{Backend, BaseHealth};
 use crate::core::session::SessionId;
 use crate::core::supervisor::{StopReason, Supervisor};
 
@@ -120,6 +120,8 @@ pub struct Telemetry {
     pub stop: Option<StopReason>,
     /// The true pose, when the backend knows it.
     pub truth: Option<nalgebra::Isometry2<f64>>,
+    /// The base's faults and counters, when the backend watches them (CAN).
+    pub base: Option<BaseHealth>,
 }
 
 /// Loop timing and traffic, printed when the daemon stops.
@@ -140,6 +142,9 @@ pub struct LoopReport {
     pub feedback_failed: u64,
     /// Final counters.
     pub counters: down::Counters,
+    /// The base's faults and counters at the end, when the backend watches
+    /// them (CAN).
+    pub base: Option<BaseHealth>,
 }
 
 /// Three points of a latency distribution.
@@ -271,6 +276,7 @@ pub fn run(
             feedback,
             stop: step.stop,
             truth: backend.truth(),
+            base: backend.health(),
         });
         tick += 1;
         if finished {
@@ -278,6 +284,10 @@ pub fn run(
         }
     }
     backend.halt(clock.now_s());
+    let base = backend.health();
+    if let Some(b) = &base {
+        tracing::info!(faults = ?b.faults, counters = ?b.counters, "CAN base at the end");
+    }
     LoopReport {
         ticks: tick,
         overruns: supervisor.counters().overruns,
@@ -286,6 +296,7 @@ pub fn run(
         feedback_sent: sent,
         feedback_failed: failed,
         counters: supervisor.counters(),
+        base,
     }
 }
 

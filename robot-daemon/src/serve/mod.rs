@@ -125,6 +125,7 @@ pub fn start(
         feedback: supervisor.feedback(0.0),
         stop: None,
         truth: backend.truth(),
+        base: backend.health(),
     });
     tracing::info!(backend = %backend.describe(), method = %settings.method, profile = settings.profile.name, "robot daemon starting");
     let control = std::thread::Builder::new()
