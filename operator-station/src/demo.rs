@@ -6,7 +6,7 @@
 use std::net::SocketAddr;
 
 use nalgebra::Point2;
-use robot_daemon::serve::config::{BackendChoice, ConfigError, ServeConfig};
+use robot_daemon::serve::config::{ConfigError, ServeConfig};
 use robot_daemon::serve::control::LoopReport;
 use robot_daemon::serve::{self, StartError};
 use serde::Serialize;
@@ -86,8 +86,14 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         ..options.robot
     };
     let settings = robot_config.settle()?;
-    let BackendChoice::Sim { scenario, .. } = &settings.backend;
-    let scenario: Scenario = (**scenario).clone();
+    let scenario: Scenario = settings
+        .backend
+        .scenario()
+        .ok_or_else(|| ConfigError::Invalid {
+            field: "backend",
+            why: "the demo drives a simulated robot: `sim` or `sim-can`".into(),
+        })?
+        .clone();
     let source = input::open(&options.input, Some(&scenario))?;
 
     let ca = Authority::new("teleop demo CA")?;

@@ -30,3 +30,41 @@ fn deploy_robot_toml_netem_example_parses_when_uncommented() {
     let settings = config.settle().unwrap_or_else(|e| panic!("{e}"));
     assert!(!settings.impairment.is_none());
 }
+
+/// The commented-out CAN options are valid too, once uncommented with
+/// `backend = "can"`: the real base, not a simulator.
+#[test]
+fn deploy_robot_toml_can_example_parses_when_uncommented() {
+    use robot_daemon::serve::config::BackendChoice;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/robot.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let uncommented: String = text
+        .lines()
+        .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("can_")).unwrap_or(l))
+        .map(|l| {
+            if l == "backend = \"sim\"" {
+                "backend = \"can\""
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let config: ServeConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(config.can_interface.as_deref(), Some("can0"));
+    assert!(config.can_ticks_per_m.is_some() && config.can_scan_period_ms.is_some());
+    let settings = config.settle().unwrap_or_else(|e| panic!("{e}"));
+    assert!(!settings.backend.is_simulated());
+    match settings.backend {
+        BackendChoice::Can { interface, config } => {
+            assert_eq!(interface, "can0");
+            assert_eq!(config.odometry.wheel_base_m, 0.35);
+            assert!(
+                (config.limits.sonar_s - 0.15).abs() < 1e-12,
+                "{}",
+                config.limits.sonar_s
+            );
+        }
+        other => panic!("not the CAN base: {other:?}"),
+    }
+}

@@ -7,14 +7,18 @@
 //! - [`backend`]: [`CanBackend`], the glue that drains a [`teleop_protocol::can::CanBus`]
 //!   into them and sends the drive commands, stopping the drives on any fault.
 //! - [`socket`]: [`SocketCanBus`], a Linux SocketCAN interface as a bus.
+//! - [`sim`]: [`SimCanBackend`], the backend over the simulated CAN base of
+//!   `sim-robot` on its own thread (`backend = "sim-can"`).
 
 pub mod backend;
 pub mod odometry;
 pub mod scan;
+pub mod sim;
 pub mod socket;
 pub mod watchdog;
 
 pub use backend::{CanBackend, CanBackendConfig, CanConfigError, CanCounters};
 pub use odometry::{HeadingSource, Odometry, OdometryConfig};
+pub use sim::SimCanBackend;
 pub use socket::SocketCanBus;
 pub use watchdog::ModuleLimits;

@@ -6,11 +6,14 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use sim_robot::can_base::CanBaseConfig;
 use sim_robot::scenario::{Scenario, ScenarioError};
 use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
+use crate::can::{CanBackendConfig, HeadingSource, ModuleLimits, OdometryConfig};
 use crate::core::avoidance;
 use crate::core::profile::Profile;
+use crate::core::sonar::SonarLayout;
 
 /// The configuration file, as written. Every field is optional; see
 /// `deploy/robot.toml` for a commented example.
@@ -35,9 +38,35 @@ pub struct ServeConfig {
     /// Directory made by `robot-daemon certs init` [default: certs].
     #[arg(long)]
     pub certs: Option<PathBuf>,
-    /// The base: `sim` (the simulator) [default: sim].
+    /// The base: `sim` (the simulator), `can` (the CAN base on
+    /// `can_interface`) or `sim-can` (the simulated CAN base: the whole CAN
+    /// path in-process) [default: sim].
     #[arg(long)]
     pub backend: Option<String>,
+    /// SocketCAN interface of the base with `backend = "can"` [default: can0].
+    #[arg(long)]
+    pub can_interface: Option<String>,
+    /// Encoder ticks per metre of wheel travel, `can` and `sim-can`
+    /// [default: 20000, the simulated base's].
+    #[arg(long)]
+    pub can_ticks_per_m: Option<f64>,
+    /// Distance between the wheels (m), `can` only: `sim-can` takes the
+    /// scenario's [default: 0.35, the seed's base].
+    #[arg(long)]
+    pub can_wheel_base_m: Option<f64>,
+    /// Where the odometry's turn comes from: `gyro` (while it is fresh,
+    /// the encoders otherwise) or `encoders` [default: gyro].
+    #[arg(long)]
+    pub can_heading: Option<String>,
+    /// Fraction of the compass-minus-odometry heading applied per compass
+    /// sample, in [0, 1]; only right where the odometry's x axis points east
+    /// [default: 0, compass ignored].
+    #[arg(long)]
+    pub can_compass_gain: Option<f64>,
+    /// The sonar module's scan period (ms): the sonar counts as silent after
+    /// three; `sim-can` scans at it [default: the profile's DAP period].
+    #[arg(long)]
+    pub can_scan_period_ms: Option<u64>,
     /// Scenario the simulator runs [default: the built-in cluttered room].
     #[arg(long)]
     pub scenario: Option<PathBuf>,
@@ -142,12 +171,42 @@ pub enum BackendChoice {
         /// Noise seed.
         seed: u64,
     },
+    /// The CAN base on a SocketCAN interface.
+    Can {
+        /// The interface, e.g. `can0`.
+        interface: String,
+        /// What the backend needs to know about the base.
+        config: Box<CanBackendConfig>,
+    },
+    /// The simulated CAN base of a scenario, in-process.
+    SimCan {
+        /// The scenario.
+        scenario: Box<Scenario>,
+        /// Noise seed.
+        seed: u64,
+        /// The simulated base's modules.
+        base: Box<CanBaseConfig>,
+        /// The odometry's choices (ticks and wheel base follow the base
+        /// and the scenario).
+        odometry: OdometryConfig,
+    },
 }
 
 impl BackendChoice {
     /// Whether nothing real moves: experiment settings are refused otherwise.
     pub fn is_simulated(&self) -> bool {
-        matches!(self, BackendChoice::Sim { .. })
+        match self {
+            BackendChoice::Sim { .. } | BackendChoice::SimCan { .. } => true,
+            BackendChoice::Can { .. } => false,
+        }
+    }
+
+    /// The scenario a simulator runs; `None` for the real base.
+    pub fn scenario(&self) -> Option<&Scenario> {
+        match self {
+            BackendChoice::Sim { scenario, .. } | BackendChoice::SimCan { scenario, .. } => Some(scenario),
+            BackendChoice::Can { .. } => None,
+        }
     }
 }
 
@@ -204,6 +263,12 @@ impl ServeConfig {
             dial_name: flags.dial_name.or(self.dial_name),
             certs: flags.certs.or(self.certs),
             backend: flags.backend.or(self.backend),
+            can_interface: flags.can_interface.or(self.can_interface),
+            can_ticks_per_m: flags.can_ticks_per_m.or(self.can_ticks_per_m),
+            can_wheel_base_m: flags.can_wheel_base_m.or(self.can_wheel_base_m),
+            can_heading: flags.can_heading.or(self.can_heading),
+            can_compass_gain: flags.can_compass_gain.or(self.can_compass_gain),
+            can_scan_period_ms: flags.can_scan_period_ms.or(self.can_scan_period_ms),
             scenario: flags.scenario.or(self.scenario),
             seed: flags.seed.or(self.seed),
             profile: flags.profile.or(self.profile),
@@ -247,6 +312,7 @@ impl ServeConfig {
             .limits
             .validate()
             .map_err(|e| invalid("limits", e.to_string()))?;
+        let can = CanOptions::settle(&self, self.backend.as_deref().unwrap_or("sim"), profile.dap_period_s)?;
         let method = self.method.unwrap_or_else(|| "collision-vector".into());
         avoidance::by_name(&method).map_err(|e| invalid("method", e.to_string()))?;
 
@@ -286,25 +352,63 @@ impl ServeConfig {
             return Err(invalid("brake_decel", "must be a positive deceleration".into()));
         }
 
-        let backend = match self.backend.as_deref().unwrap_or("sim") {
+        let backend_name = self.backend.as_deref().unwrap_or("sim");
+        let load_scenario = |profile: &mut Profile| -> Result<(Scenario, u64), ConfigError> {
+            let scenario = match &self.scenario {
+                Some(path) => Scenario::load(path)?,
+                None => Scenario::parse(BUILTIN_SCENARIO, "built-in cluttered-room.toml")?,
+            };
+            let seed = self.seed.unwrap_or(scenario.seed);
+            // The scenario's `[gains]` apply live as they do in `simulate`.
+            profile.gains = crate::simulate::scenario_gains(&scenario, profile.gains)
+                .map_err(|e| invalid("scenario", e.to_string()))?;
+            Ok((scenario, seed))
+        };
+        let backend = match backend_name {
             "sim" => {
-                let scenario = match &self.scenario {
-                    Some(path) => Scenario::load(path)?,
-                    None => Scenario::parse(BUILTIN_SCENARIO, "built-in cluttered-room.toml")?,
-                };
-                let seed = self.seed.unwrap_or(scenario.seed);
-                // The scenario's `[gains]` apply live as they do in `simulate`.
-                profile.gains = crate::simulate::scenario_gains(&scenario, profile.gains)
-                    .map_err(|e| invalid("scenario", e.to_string()))?;
+                let (scenario, seed) = load_scenario(&mut profile)?;
                 BackendChoice::Sim {
                     scenario: Box::new(scenario),
                     seed,
                 }
             }
+            "can" => {
+                if self.scenario.is_some() || self.seed.is_some() {
+                    return Err(invalid(
+                        "scenario",
+                        "`scenario` and `seed` are for the simulators; leave them out with `backend = \"can\"`".into(),
+                    ));
+                }
+                BackendChoice::Can {
+                    interface: self.can_interface.clone().unwrap_or_else(|| "can0".into()),
+                    config: Box::new(CanBackendConfig {
+                        odometry: can.odometry,
+                        layout: SonarLayout::default(),
+                        limits: ModuleLimits::for_scan_period(can.scan_period_s),
+                        start_pose: nalgebra::Isometry2::identity(),
+                    }),
+                }
+            }
+            "sim-can" => {
+                let (scenario, seed) = load_scenario(&mut profile)?;
+                let base = CanBaseConfig {
+                    ticks_per_m: can.odometry.ticks_per_m,
+                    scan_period_s: can.scan_period_s,
+                    ..CanBaseConfig::default()
+                };
+                base.validate()
+                    .map_err(|e| invalid("can_scan_period_ms", e.to_string()))?;
+                BackendChoice::SimCan {
+                    scenario: Box::new(scenario),
+                    seed,
+                    base: Box::new(base),
+                    odometry: can.odometry,
+                }
+            }
             other => {
                 return Err(invalid(
                     "backend",
-                    format!("unknown backend `{other}`: this build has `sim`"),
+                    format!("unknown backend `{other}`: this build has `sim`, `can` and `sim-can`"),
                 ));
             }
         };
@@ -347,6 +451,82 @@ impl ServeConfig {
             feedback_period_s: 1.0 / feedback_hz,
             brake_decel_mps2,
             impairment,
+        })
+    }
+}
+
+/// The `can_*` options, checked.
+struct CanOptions {
+    odometry: OdometryConfig,
+    scan_period_s: f64,
+}
+
+impl CanOptions {
+    /// The options for `backend`; refused where they do not apply, so a
+    /// setting is never silently ignored.
+    fn settle(c: &ServeConfig, backend: &str, dap_period_s: f64) -> Result<CanOptions, ConfigError> {
+        let invalid = |field, why: String| ConfigError::Invalid { field, why };
+        let given = [
+            ("can_interface", c.can_interface.is_some()),
+            ("can_ticks_per_m", c.can_ticks_per_m.is_some()),
+            ("can_wheel_base_m", c.can_wheel_base_m.is_some()),
+            ("can_heading", c.can_heading.is_some()),
+            ("can_compass_gain", c.can_compass_gain.is_some()),
+            ("can_scan_period_ms", c.can_scan_period_ms.is_some()),
+        ];
+        let not_for = |allowed: &[&str]| given.iter().find(|(name, set)| *set && !allowed.contains(name));
+        let refused = match backend {
+            "can" => None,
+            "sim-can" => not_for(&[
+                "can_ticks_per_m",
+                "can_heading",
+                "can_compass_gain",
+                "can_scan_period_ms",
+            ]),
+            _ => not_for(&[]),
+        };
+        if let Some((name, _)) = refused {
+            let why = match *name {
+                "can_interface" => "only `backend = \"can\"` has an interface",
+                "can_wheel_base_m" => {
+                    "`sim-can` takes the wheel base from the scenario; only `backend = \"can\"` sets it"
+                }
+                _ => "applies to `backend = \"can\"` and `\"sim-can\"` only",
+            };
+            return Err(invalid(name, format!("{why} (backend is `{backend}`)")));
+        }
+        let heading = match c.can_heading.as_deref().unwrap_or("gyro") {
+            "gyro" => HeadingSource::Gyro,
+            "encoders" => HeadingSource::Encoders,
+            other => {
+                return Err(invalid("can_heading", format!("`{other}` is not `gyro` or `encoders`")));
+            }
+        };
+        let defaults = OdometryConfig::default();
+        let odometry = OdometryConfig {
+            ticks_per_m: c.can_ticks_per_m.unwrap_or(defaults.ticks_per_m),
+            wheel_base_m: c.can_wheel_base_m.unwrap_or(defaults.wheel_base_m),
+            heading,
+            compass_gain: c.can_compass_gain.unwrap_or(defaults.compass_gain),
+            ..defaults
+        };
+        odometry.validate().map_err(|e| {
+            let field = match e.name {
+                "ticks_per_m" => "can_ticks_per_m",
+                "wheel_base_m" => "can_wheel_base_m",
+                "compass_gain" => "can_compass_gain",
+                _ => "can",
+            };
+            invalid(field, e.to_string())
+        })?;
+        let scan_period_s = match c.can_scan_period_ms {
+            Some(0) => return Err(invalid("can_scan_period_ms", "must be at least 1 ms".into())),
+            Some(ms) => ms as f64 / 1000.0,
+            None => dap_period_s,
+        };
+        Ok(CanOptions {
+            odometry,
+            scan_period_s,
         })
     }
 }

@@ -15,6 +15,7 @@ use teleop_protocol::quic::{Identity, TlsError};
 use tokio::sync::watch;
 
 use crate::backend::{Backend, SimBackend};
+use crate::can::{CanBackend, SimCanBackend, SocketCanBus};
 use crate::core::supervisor::{Supervisor, SupervisorConfig, SupervisorError};
 use config::{BackendChoice, ServeSettings};
 use control::{Clock, Inbound, LoopReport, Telemetry};
@@ -41,6 +42,15 @@ pub enum StartError {
     /// The loop thread could not be spawned.
     #[error("cannot start the control loop thread: {0}")]
     Thread(std::io::Error),
+    /// The CAN interface cannot be opened.
+    #[error(transparent)]
+    CanOpen(#[from] crate::can::socket::OpenError),
+    /// The CAN backend's configuration.
+    #[error(transparent)]
+    CanConfig(#[from] crate::can::CanConfigError),
+    /// The simulated CAN base.
+    #[error(transparent)]
+    SimCan(#[from] crate::can::sim::SimCanError),
 }
 
 /// A running daemon.
@@ -66,6 +76,21 @@ pub fn backend(settings: &ServeSettings) -> Result<Box<dyn Backend>, StartError>
             scenario,
             *seed,
             settings.profile.dap_period_s,
+        )?)),
+        BackendChoice::Can { interface, config } => {
+            let bus = SocketCanBus::open(interface)?;
+            Ok(Box::new(CanBackend::new((**config).clone(), Box::new(bus))?))
+        }
+        BackendChoice::SimCan {
+            scenario,
+            seed,
+            base,
+            odometry,
+        } => Ok(Box::new(SimCanBackend::start(
+            scenario,
+            *seed,
+            (**base).clone(),
+            *odometry,
         )?)),
     }
 }
