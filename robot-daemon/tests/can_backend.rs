@@ -302,6 +302,45 @@ fn odometry_follows_the_simulators_truth_over_a_few_metres() {
 }
 
 #[test]
+fn drive_commands_carry_a_wrapping_seq_and_the_master_beats_at_10_hz() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    let mut sniffer = rig.bus.attach("sniffer");
+    let mut events = Vec::new();
+    // As `cruise`, read every 100 ms (the port's queue is bounded).
+    for k in 0..33 {
+        rig.run(0.1, Some(([0.6, 0.0], k >= 3)));
+        events.extend(std::iter::from_fn(|| sniffer.try_recv()));
+    }
+    let mut seqs = Vec::new();
+    let (mut stops, mut beats) = (0, 0);
+    for event in events {
+        let can::BusEvent::Frame(frame) = event else {
+            panic!("the sniffer saw {event:?}")
+        };
+        match CanMessage::decode(&frame) {
+            Ok(CanMessage::DriveCommand { seq, enable, .. }) => {
+                assert!(enable);
+                seqs.push(seq);
+            }
+            Ok(CanMessage::DriveStop) => stops += 1,
+            Ok(CanMessage::Heartbeat { node: 1, state }) => {
+                assert_eq!(state, can::NmtState::Operational);
+                beats += 1;
+            }
+            Ok(_) => {}
+            Err(e) => panic!("the master sent a frame that does not decode: {e}"),
+        }
+    }
+    // 3.3 s: the boot-up fault sent DRIVE_STOP for ~100 ms, DRIVE_CMD every
+    // 10 ms since, numbered without a gap and wrapping past 255.
+    assert!(seqs.len() > 300, "{}", seqs.len());
+    assert!(seqs.windows(2).all(|w| w[1] == w[0].wrapping_add(1)), "{seqs:?}");
+    assert!(seqs.windows(2).any(|w| w == [255, 0]));
+    assert!((5..=15).contains(&stops), "{stops} DRIVE_STOP frames at boot");
+    assert!((32..=34).contains(&beats), "{beats} heartbeats in 3.3 s");
+}
+
+#[test]
 fn a_scan_arrives_and_matches_the_simulators_ring() {
     let mut rig = Rig::new(HeadingSource::Gyro);
     let samples = rig.run(0.3, None);
@@ -461,6 +500,38 @@ fn an_injected_bus_off_stops_the_drives_is_reported_and_clears_after_its_hold() 
     let c = rig.backend.counters();
     assert_eq!((c.watchdog.bus_errors, c.watchdog.bus_off), (1, 1), "{c:?}");
     assert!(c.drive_stops >= 50, "{c:?}");
+}
+
+/// The backend's own rule, without the supervisor: a fault stops the
+/// drives whatever the wheel command, and they start again only after a
+/// command at rest.
+#[test]
+fn the_backend_stops_the_drives_on_a_fault_whatever_it_is_asked() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    rig.wheels(0.3, 0.0, 0.0);
+    rig.wheels(0.5, 0.4, 0.4);
+    assert_eq!(rig.sim.wheel_speeds(), (0.4, 0.4));
+    rig.bus.inject_error(BusError::BusOff);
+    rig.wheels(0.011, 0.4, 0.4);
+    assert_eq!(
+        (rig.sim.drive_state(), rig.sim.wheel_speeds()),
+        (DriveState::Stopped, (0.0, 0.0))
+    );
+    // Long after the fault has cleared, a command still asking for speed
+    // does not restart them.
+    rig.wheels(1.0, 0.4, 0.4);
+    assert!(rig.backend.faults().is_empty(), "{:?}", rig.backend.faults());
+    assert_eq!(
+        (rig.sim.drive_state(), rig.sim.wheel_speeds()),
+        (DriveState::Stopped, (0.0, 0.0))
+    );
+    rig.wheels(0.011, 0.0, 0.0);
+    assert_eq!(rig.sim.drive_state(), DriveState::Running);
+    rig.wheels(0.1, 0.4, 0.4);
+    assert_eq!(rig.sim.wheel_speeds(), (0.4, 0.4));
+    // Non-finite speeds are a stop too.
+    rig.wheels(0.011, f64::NAN, 0.4);
+    assert_eq!(rig.sim.drive_state(), DriveState::Stopped);
 }
 
 #[test]
