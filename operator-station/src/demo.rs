@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use nalgebra::Point2;
-use robot_daemon::serve::config::{BackendChoice, ConfigError, ServeConfig};
+use robot_daemon::serve::config::{ConfigError, ServeConfig};
 use robot_daemon::serve::control::LoopReport;
 use robot_daemon::serve::{self, StartError};
 use serde::Serialize;
@@ -93,8 +93,14 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         ..options.robot
     };
     let settings = robot_config.settle()?;
-    let BackendChoice::Sim { scenario, .. } = &settings.backend;
-    let scenario: Scenario = (**scenario).clone();
+    let scenario: Scenario = settings
+        .backend
+        .scenario()
+        .ok_or_else(|| ConfigError::Invalid {
+            field: "backend",
+            why: "the demo drives a simulated robot: `sim` or `sim-can`".into(),
+        })?
+        .clone();
     // A device is opened before anything else starts, so that its errors come first.
     let opened = input::open_with_haptics(&options.input, Some(&scenario), &options.joystick)?;
     let source: Box<dyn input::InputSource> = match options.interrupt {
