@@ -4,6 +4,7 @@
 //! glue that opens files under `/dev`.
 
 pub mod calibration;
+pub mod serial;
 
 use std::path::PathBuf;
 
@@ -21,6 +22,17 @@ pub enum DeviceError {
         /// The device file.
         path: PathBuf,
     },
+    /// A serial port exists but this user may not open it.
+    #[error(
+        "permission denied opening serial port {path}: add yourself to the `dialout` group (`sudo usermod -aG dialout $USER`, then log in again)"
+    )]
+    PortPermissionDenied {
+        /// The port.
+        path: PathBuf,
+    },
+    /// A device's configuration has a number it cannot work with.
+    #[error("device configuration: {0}")]
+    Config(String),
     /// The device went away while in use.
     #[error("{0} was unplugged")]
     Unplugged(String),
