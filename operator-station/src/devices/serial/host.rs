@@ -56,7 +56,10 @@ impl std::fmt::Display for LinkState {
         match self {
             LinkState::Closed { reason: None } => write!(f, "not open"),
             LinkState::Closed { reason: Some(r) } => write!(f, "disconnected ({r}), reopening"),
-            LinkState::AwaitingHello => write!(f, "waiting for the device's Hello (is it the haptic joystick firmware?)"),
+            LinkState::AwaitingHello => write!(
+                f,
+                "waiting for the device's Hello (is it the haptic joystick firmware?)"
+            ),
             LinkState::VersionMismatch { device } => write!(
                 f,
                 "device speaks protocol {device}, this host {PROTOCOL_VERSION}: update the firmware or the host; motors off"
@@ -138,7 +141,9 @@ enum HelloState {
 enum Gate {
     /// The stick does not count; it will once the deadman is seen released
     /// and then pressed.
-    Disarmed { seen_released: bool },
+    Disarmed {
+        seen_released: bool,
+    },
     Armed,
 }
 
@@ -541,7 +546,13 @@ mod tests {
         let mut h = Host::new(&SerialJoystickConfig::default(), t0);
         h.connected(t0);
         let sent = drain(&mut h, t0);
-        assert!(matches!(sent[0], Message::HostHello(HostHello { protocol: 1, watchdog_ms: 250 })));
+        assert!(matches!(
+            sent[0],
+            Message::HostHello(HostHello {
+                protocol: 1,
+                watchdog_ms: 250
+            })
+        ));
         h.receive(t0, &device(0, hello(PROTOCOL_VERSION)));
         h
     }
@@ -553,12 +564,29 @@ mod tests {
         assert_eq!(h.poll_transmit(t0), None, "nothing while closed");
         h.connected(t0);
         let sent = drain(&mut h, t0);
-        assert!(matches!(sent[..], [Message::HostHello(_), Message::Heartbeat]), "{sent:?}");
+        assert!(
+            matches!(sent[..], [Message::HostHello(_), Message::Heartbeat]),
+            "{sent:?}"
+        );
         assert_eq!(h.status(t0).state, LinkState::AwaitingHello);
         // No PwmDuty before the handshake, even after a render.
-        h.set_torque(t0, &Torque { tau: [0.5, 0.0], saturated: false, fade: 1.0 });
-        assert!(drain(&mut h, ms(t0, 499)).iter().all(|m| !matches!(m, Message::PwmDuty(_))));
-        assert!(matches!(drain(&mut h, ms(t0, 500))[0], Message::HostHello(_)), "retried");
+        h.set_torque(
+            t0,
+            &Torque {
+                tau: [0.5, 0.0],
+                saturated: false,
+                fade: 1.0,
+            },
+        );
+        assert!(
+            drain(&mut h, ms(t0, 499))
+                .iter()
+                .all(|m| !matches!(m, Message::PwmDuty(_)))
+        );
+        assert!(
+            matches!(drain(&mut h, ms(t0, 500))[0], Message::HostHello(_)),
+            "retried"
+        );
         h.receive(ms(t0, 510), &device(0, hello(PROTOCOL_VERSION)));
         let sent = drain(&mut h, ms(t0, 510));
         assert_eq!(sent, vec![Message::PwmDuty(PwmDuty { duty: [-250, 0] })]);
@@ -571,7 +599,14 @@ mod tests {
         h.connected(t0);
         drain(&mut h, t0);
         h.receive(t0, &device(0, hello(9)));
-        h.set_torque(t0, &Torque { tau: [0.5, 0.0], saturated: false, fade: 1.0 });
+        h.set_torque(
+            t0,
+            &Torque {
+                tau: [0.5, 0.0],
+                saturated: false,
+                fade: 1.0,
+            },
+        );
         h.receive(ms(t0, 5), &device(1, pos(0, 0, false)));
         h.receive(ms(t0, 10), &device(2, pos(0, 0, true)));
         assert!(drain(&mut h, ms(t0, 1000)).iter().all(|m| *m == Message::Heartbeat));
@@ -598,7 +633,13 @@ mod tests {
         assert_eq!(h.status(ms(t0, 30)).state, LinkState::Live);
         // Once armed, letting go just reads released.
         h.receive(ms(t0, 40), &device(4, pos(511, 511, false)));
-        assert_eq!(h.stick(ms(t0, 40)), Stick { x_m: Vector2::zeros(), deadman: false });
+        assert_eq!(
+            h.stick(ms(t0, 40)),
+            Stick {
+                x_m: Vector2::zeros(),
+                deadman: false
+            }
+        );
     }
 
     #[test]
@@ -703,7 +744,11 @@ mod tests {
     fn pwm_goes_out_on_change_and_steadily_and_zero_when_released_or_unrendered() {
         let t0 = Instant::now();
         let mut h = ready(t0);
-        let torque = Torque { tau: [0.5, -0.25], saturated: false, fade: 1.0 };
+        let torque = Torque {
+            tau: [0.5, -0.25],
+            saturated: false,
+            fade: 1.0,
+        };
         h.set_torque(t0, &torque);
         let d = Message::PwmDuty(PwmDuty { duty: [-250, 125] });
         assert_eq!(drain(&mut h, t0), vec![d], "at once on change");
@@ -749,7 +794,13 @@ mod tests {
         h.receive(t0, &bad);
         h.receive(t0, &device(2, pos(1, 2, false)));
         h.receive(t0, &device(7, pos(1, 2, false)));
-        h.receive(t0, &encode(&Frame { seq: 3, message: Message::Heartbeat }));
+        h.receive(
+            t0,
+            &encode(&Frame {
+                seq: 3,
+                message: Message::Heartbeat,
+            }),
+        );
         let c = h.status(t0).counters;
         assert_eq!(c.corrupt_frames, 1);
         assert_eq!(c.lost_frames, 1 + 4, "seq 1 and seq 3…6");

@@ -132,6 +132,9 @@ impl SerialJoystickConfig {
 /// and returns its two halves for the GPP loop. The port is opened here,
 /// so a missing device or a permission problem is an error now; once open,
 /// a lost port is reopened in the background and the input says so.
+// The pair spelled out, not behind an alias: it is the signature the CLI's
+// `--input serial:PATH` is wired to.
+#[allow(clippy::type_complexity)]
 pub fn open(
     path: &Path,
     config: &SerialJoystickConfig,
@@ -456,20 +459,51 @@ mod tests {
             "baud = 57600\npwm_period_ms = 10\n[pwm]\nmax_duty = 0.7\n[x]\nmin = 20\ncentre = 500\nmax = 1000\n",
         )
         .unwrap();
-        assert_eq!((c.baud, c.pwm_period_ms, c.pwm.max_duty, c.x.centre), (57600, 10, 0.7, 500));
+        assert_eq!(
+            (c.baud, c.pwm_period_ms, c.pwm.max_duty, c.x.centre),
+            (57600, 10, 0.7, 500)
+        );
         assert_eq!(c.y, SerialJoystickConfig::default().y);
         assert!(c.y.invert, "the default axes are inverted");
         c.validate().unwrap();
-        assert!(toml::from_str::<SerialJoystickConfig>("bauds = 1").is_err(), "unknown fields are refused");
+        assert!(
+            toml::from_str::<SerialJoystickConfig>("bauds = 1").is_err(),
+            "unknown fields are refused"
+        );
+    }
+
+    /// The settings shown in the protocol document are the real defaults.
+    #[test]
+    fn the_documented_settings_are_the_defaults() {
+        let doc = include_str!("../../../../deploy/haptic-joystick-protocol.md");
+        let block = doc
+            .split("```toml\n")
+            .nth(1)
+            .and_then(|rest| rest.split("```").next())
+            .expect("a toml block in the document");
+        let c: SerialJoystickConfig = toml::from_str(block).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c, SerialJoystickConfig::default());
     }
 
     #[test]
     fn bad_numbers_are_refused_naming_the_field() {
         let e = |c: SerialJoystickConfig| c.validate().unwrap_err().to_string();
         let d = SerialJoystickConfig::default;
-        assert!(e(SerialJoystickConfig { pwm_period_ms: 200, ..d() }).contains("pwm_period_ms"));
+        assert!(
+            e(SerialJoystickConfig {
+                pwm_period_ms: 200,
+                ..d()
+            })
+            .contains("pwm_period_ms")
+        );
         assert!(e(SerialJoystickConfig { watchdog_ms: 20, ..d() }).contains("watchdog_ms"));
-        assert!(e(SerialJoystickConfig { silent_after_ms: 0, ..d() }).contains("silent_after_ms"));
+        assert!(
+            e(SerialJoystickConfig {
+                silent_after_ms: 0,
+                ..d()
+            })
+            .contains("silent_after_ms")
+        );
         let mut bad_axis = d();
         bad_axis.y.centre = 5000;
         assert!(e(bad_axis).contains("serial joystick y"));
@@ -483,7 +517,10 @@ mod tests {
         let p = Path::new("/dev/ttyACM7");
         let err = |kind| port_error(p, serialport::Error::new(kind, "x")).to_string();
         let denied = err(serialport::ErrorKind::Io(std::io::ErrorKind::PermissionDenied));
-        assert!(denied.contains("/dev/ttyACM7") && denied.contains("dialout"), "{denied}");
+        assert!(
+            denied.contains("/dev/ttyACM7") && denied.contains("dialout"),
+            "{denied}"
+        );
         let missing = err(serialport::ErrorKind::Io(std::io::ErrorKind::NotFound));
         assert!(missing.contains("/dev/ttyACM7"), "{missing}");
         let busy = err(serialport::ErrorKind::NoDevice);

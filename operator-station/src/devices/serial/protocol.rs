@@ -625,10 +625,16 @@ impl PwmLimits {
             return Err(format!("pwm.max_duty = {} is outside 0…1", self.max_duty));
         }
         if !(0.0..=self.max_duty).contains(&self.min_duty) {
-            return Err(format!("pwm.min_duty = {} is outside 0…max_duty ({})", self.min_duty, self.max_duty));
+            return Err(format!(
+                "pwm.min_duty = {} is outside 0…max_duty ({})",
+                self.min_duty, self.max_duty
+            ));
         }
         if !(self.full_scale.is_finite() && self.full_scale > 0.0) {
-            return Err(format!("pwm.full_scale = {} must be a positive torque", self.full_scale));
+            return Err(format!(
+                "pwm.full_scale = {} must be a positive torque",
+                self.full_scale
+            ));
         }
         if !(0.0..1.0).contains(&self.deadband) {
             return Err(format!("pwm.deadband = {} is outside 0…1 (exclusive)", self.deadband));
@@ -642,8 +648,9 @@ impl PwmLimits {
 /// positive torque is a negative duty. Torque that has faded to nothing
 /// (stale feedback), or is not a number, is no duty.
 pub fn pwm_duty(torque: &Torque, limits: &PwmLimits, inverted: [bool; 2]) -> PwmDuty {
-    // `!(x > 0)` is also true for NaN.
-    if !(torque.fade > 0.0) || !torque.tau.iter().all(|t| t.is_finite()) || !(limits.full_scale > 0.0) {
+    // Written as positive comparisons so that a NaN anywhere is unusable.
+    let usable = torque.fade > 0.0 && torque.tau.iter().all(|t| t.is_finite()) && limits.full_scale > 0.0;
+    if !usable {
         return PwmDuty::ZERO;
     }
     let reverse = [limits.reverse_x, limits.reverse_y];
@@ -735,11 +742,24 @@ mod tests {
                 f(5, Message::PwmDuty(PwmDuty { duty: [-250, 125] })),
                 vec![0x06, 0x82, 0x05, 0x06, 0xFF, 0x7D, 0x03, 0xD8, 0xE4, 0x00],
             ),
-            (
-                f(6, Message::Heartbeat),
-                vec![0x05, 0x83, 0x06, 0x02, 0x33, 0x00],
-            ),
+            (f(6, Message::Heartbeat), vec![0x05, 0x83, 0x06, 0x02, 0x33, 0x00]),
         ]
+    }
+
+    /// The firmware author's document shows every golden frame, before
+    /// and after COBS: it cannot drift from the code.
+    #[test]
+    fn the_protocol_document_shows_every_golden_frame() {
+        let doc = include_str!("../../../../deploy/haptic-joystick-protocol.md");
+        let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02X}")).collect::<Vec<_>>().join(" ");
+        for (frame, wire) in goldens() {
+            let on_wire = format!("`{}`", hex(&wire));
+            assert!(doc.contains(&on_wire), "{frame:?}: the document lacks {on_wire}");
+            let raw = cobs::decode_vec(&wire[..wire.len() - 1]).unwrap();
+            let before = format!("`{}`", hex(&raw));
+            assert!(doc.contains(&before), "{frame:?}: the document lacks {before}");
+        }
+        assert!(doc.contains("0x29B1") && doc.contains("CRC-16/IBM-3740"));
     }
 
     #[test]
@@ -772,7 +792,10 @@ mod tests {
             bad[i] ^= 0x10;
             let e = decode(&bad).unwrap_err();
             assert!(
-                matches!(e, ProtocolError::BadCrc { .. } | ProtocolError::Cobs | ProtocolError::TooShort(_)),
+                matches!(
+                    e,
+                    ProtocolError::BadCrc { .. } | ProtocolError::Cobs | ProtocolError::TooShort(_)
+                ),
                 "byte {i}: {e:?}"
             );
         }
@@ -781,7 +804,11 @@ mod tests {
         let mut with_zero = body.to_vec();
         with_zero.insert(1, 0x00);
         assert_eq!(decode(&with_zero), Err(ProtocolError::Cobs));
-        assert_eq!(decode(&[0x05, 0x01]), Err(ProtocolError::Cobs), "code byte past the end");
+        assert_eq!(
+            decode(&[0x05, 0x01]),
+            Err(ProtocolError::Cobs),
+            "code byte past the end"
+        );
         assert!(matches!(decode(&[0x11; 40]), Err(ProtocolError::Oversize { len: 40 })));
     }
 
@@ -815,7 +842,10 @@ mod tests {
         ));
         assert!(matches!(
             decode(&framed(&[kind::STATUS, 0, 1, 2, 3, 9, 0, 0, 0, 0, 0, 0])),
-            Err(ProtocolError::BadValue { field: "Status state", .. })
+            Err(ProtocolError::BadValue {
+                field: "Status state",
+                ..
+            })
         ));
     }
 
@@ -837,7 +867,11 @@ mod tests {
         }
         // And one byte at a time.
         let mut d = FrameDecoder::new();
-        let got: Vec<Frame> = stream.iter().filter_map(|&b| d.push_byte(b)).map(|r| r.unwrap()).collect();
+        let got: Vec<Frame> = stream
+            .iter()
+            .filter_map(|&b| d.push_byte(b))
+            .map(|r| r.unwrap())
+            .collect();
         assert_eq!(got, want);
     }
 
@@ -905,18 +939,12 @@ mod tests {
         assert_eq!(d.duty, [-250, 125]);
         let d = pwm_duty(&torque(0.5, -0.25), &l, [false, false]);
         assert_eq!(d.duty, [250, -125]);
-        let rev = PwmLimits {
-            reverse_x: true,
-            ..l
-        };
+        let rev = PwmLimits { reverse_x: true, ..l };
         assert_eq!(pwm_duty(&torque(0.5, 0.0), &rev, [true, true]).duty, [250, 0]);
         // Beyond full scale is clipped at max_duty.
         assert_eq!(pwm_duty(&torque(3.0, -3.0), &l, [false, false]).duty, [500, -500]);
         // The friction offset lifts small torques; the dead band keeps zero at zero.
-        let f = PwmLimits {
-            min_duty: 0.1,
-            ..l
-        };
+        let f = PwmLimits { min_duty: 0.1, ..l };
         assert_eq!(pwm_duty(&torque(0.02, 0.005), &f, [false, false]).duty, [108, 0]);
         assert_eq!(pwm_duty(&torque(0.0, 0.0), &f, [false, false]).duty, [0, 0]);
     }
@@ -1027,12 +1055,10 @@ mod tests {
         #[test]
         fn random_bytes_never_panic_and_never_outgrow_a_frame(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
             let mut d = FrameDecoder::new();
-            for r in d.push(&bytes).collect::<Vec<_>>() {
-                if let Ok(f) = r {
-                    // Whatever decodes re-encodes to a frame that decodes the same.
-                    let w = encode(&f);
-                    prop_assert_eq!(decode(&w[..w.len() - 1]), Ok(f));
-                }
+            // Whatever decodes re-encodes to a frame that decodes the same.
+            for f in d.push(&bytes).collect::<Vec<_>>().into_iter().flatten() {
+                let w = encode(&f);
+                prop_assert_eq!(decode(&w[..w.len() - 1]), Ok(f));
             }
             prop_assert!(d.buffered() <= MAX_ENCODED_LEN);
         }
