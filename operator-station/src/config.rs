@@ -8,7 +8,9 @@ use serde::Deserialize;
 use teleop_protocol::netem::{LinkImpairment, NetemSpec};
 
 use crate::delay::DelayShaping;
+use crate::devices::DeviceConfigs;
 use crate::devices::joystick::JoystickConfig;
+use crate::devices::serial::SerialJoystickConfig;
 use crate::drive::Dial;
 use crate::haptics::Saturation;
 use crate::link::HapticConfig;
@@ -33,7 +35,8 @@ pub struct DriveConfig {
     #[arg(long)]
     pub robot_name: Option<String>,
     /// Stick source: `keyboard`, `evdev:NAME_OR_PATH` (a joystick or
-    /// gamepad, see `operator-station devices`), `script:FILE.csv`,
+    /// gamepad, see `operator-station devices`), `serial:PORT` (the seed's
+    /// serial haptic joystick), `script:FILE.csv`,
     /// `route:SCENARIO.toml` or `model:careful|steady|hasty:SCENARIO.toml`
     /// [default: keyboard].
     #[arg(long)]
@@ -76,6 +79,11 @@ pub struct DriveConfig {
     #[arg(skip)]
     #[serde(default)]
     pub joystick: Option<JoystickConfig>,
+    /// The `[serial_joystick]` table: port speed, calibration and PWM
+    /// limits of a `serial:` input (the seed's haptic joystick). File only.
+    #[arg(skip)]
+    #[serde(default)]
+    pub serial_joystick: Option<SerialJoystickConfig>,
 }
 
 /// A configuration that cannot be used.
@@ -128,8 +136,9 @@ pub struct DriveSettings {
     pub impairment: LinkImpairment,
     /// The delay-aware remedy, if on.
     pub delay_shaping: Option<DelayShaping>,
-    /// Joystick axes, deadman and force output (for `evdev:` inputs).
-    pub joystick: JoystickConfig,
+    /// Joystick axes, deadman and force output (`evdev:` inputs), and the
+    /// serial joystick's settings (`serial:` inputs).
+    pub devices: DeviceConfigs,
 }
 
 impl DriveConfig {
@@ -165,6 +174,7 @@ impl DriveConfig {
             netem_down: flags.netem_down.or(self.netem_down),
             netem_seed: flags.netem_seed.or(self.netem_seed),
             joystick: flags.joystick.or(self.joystick),
+            serial_joystick: flags.serial_joystick.or(self.serial_joystick),
         }
     }
 
@@ -213,6 +223,10 @@ impl DriveConfig {
         );
         let joystick = self.joystick.unwrap_or_default();
         crate::devices::evdev::check_config(&joystick).map_err(|e| invalid("joystick", &e.to_string()))?;
+        let serial = self.serial_joystick.unwrap_or_default();
+        serial
+            .validate()
+            .map_err(|e| invalid("serial_joystick", &e.to_string()))?;
         let ms = |v: Option<u64>, default: f64| v.map_or(default, |ms| ms as f64 / 1000.0);
         Ok(DriveSettings {
             dial,
@@ -230,7 +244,7 @@ impl DriveConfig {
             },
             impairment,
             delay_shaping: self.delay_shaping.unwrap_or(false).then(DelayShaping::default),
-            joystick,
+            devices: DeviceConfigs { joystick, serial },
         })
     }
 }
@@ -272,11 +286,14 @@ mod tests {
         )
         .unwrap();
         let s = file.settle().unwrap();
-        assert_eq!(s.joystick.deadman.as_deref(), Some("BTN_TL"));
-        assert_eq!(s.joystick.forward.axis, "ABS_RY");
-        assert_eq!(s.joystick.left.axis, "ABS_X", "the untouched axis keeps its default");
+        assert_eq!(s.devices.joystick.deadman.as_deref(), Some("BTN_TL"));
+        assert_eq!(s.devices.joystick.forward.axis, "ABS_RY");
+        assert_eq!(
+            s.devices.joystick.left.axis, "ABS_X",
+            "the untouched axis keeps its default"
+        );
         let plain: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\n").unwrap();
-        assert_eq!(plain.settle().unwrap().joystick, JoystickConfig::default());
+        assert_eq!(plain.settle().unwrap().devices.joystick, JoystickConfig::default());
         for (table, needle) in [
             ("[joystick]\ndeadman = \"BTN_TRIGER\"\n", "BTN_TRIGER"),
             ("[joystick]\nforce_gain = 1.5\n", "force_gain"),

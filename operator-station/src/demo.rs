@@ -17,7 +17,7 @@ use teleop_protocol::Role;
 use teleop_protocol::certs::{Authority, CertError};
 use teleop_protocol::quic::Identity;
 
-use crate::devices::joystick::JoystickConfig;
+use crate::devices::DeviceConfigs;
 use crate::drive::{Dial, DriveError, DriveOptions, drive};
 use crate::haptics::TerminalIndicator;
 use crate::input::{self, InputError};
@@ -33,8 +33,8 @@ pub struct DemoOptions {
     pub status_line: bool,
     /// End after this long (s).
     pub time_limit_s: Option<f64>,
-    /// Axes, deadman and force output of an `evdev:` input.
-    pub joystick: JoystickConfig,
+    /// Configuration of an `evdev:` or `serial:` input.
+    pub devices: DeviceConfigs,
     /// Set (by Ctrl-C) to end the session as the input's quit would.
     pub interrupt: Option<Arc<AtomicBool>>,
 }
@@ -102,7 +102,7 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         })?
         .clone();
     // A device is opened before anything else starts, so that its errors come first.
-    let opened = input::open_with_haptics(&options.input, Some(&scenario), &options.joystick)?;
+    let opened = input::open_with_haptics(&options.input, Some(&scenario), &options.devices)?;
     let source: Box<dyn input::InputSource> = match options.interrupt {
         Some(flag) => Box::new(input::Interruptible::new(opened.input, flag)),
         None => opened.input,

@@ -72,7 +72,7 @@ pub trait InputSource: Send {
 pub enum InputError {
     /// Not one of the known forms.
     #[error(
-        "unknown input `{0}`: use `keyboard`, `evdev:NAME_OR_PATH`, `script:FILE.csv`, `route:SCENARIO.toml` or \
+        "unknown input `{0}`: use `keyboard`, `evdev:NAME_OR_PATH`, `serial:PORT`, `script:FILE.csv`, `route:SCENARIO.toml` or \
          `model:careful|steady|hasty:SCENARIO.toml`"
     )]
     Unknown(String),
@@ -399,22 +399,27 @@ pub struct Opened {
 }
 
 /// [`open`], and also devices: `evdev:NAME_OR_PATH` opens a joystick or
-/// gamepad with `joystick`'s axes, deadman and force output.
+/// gamepad with the `[joystick]` axes, deadman and force output, and
+/// `serial:PATH` the seed's serial haptic joystick with `[serial_joystick]`.
 pub fn open_with_haptics(
     spec: &str,
     scenario: Option<&Scenario>,
-    joystick: &crate::devices::joystick::JoystickConfig,
+    devices: &crate::devices::DeviceConfigs,
 ) -> Result<Opened, InputError> {
     if let Some(selector) = spec.strip_prefix("evdev:") {
-        let (input, force) = crate::devices::evdev::open(selector, joystick)?;
+        let (input, force) = crate::devices::evdev::open(selector, &devices.joystick)?;
         return Ok(Opened {
             input: Box::new(input),
             haptic: force.map(|f| Box::new(f) as Box<dyn crate::haptics::HapticSink>),
         });
     }
-    // `serial:PATH`, the seed's serial haptic joystick, goes here:
-    // `crate::devices::serial::open(Path::new(path), &config)` returns the
-    // input and its haptic sink together.
+    if let Some(path) = spec.strip_prefix("serial:") {
+        let (input, haptic) = crate::devices::serial::open(Path::new(path), &devices.serial)?;
+        return Ok(Opened {
+            input,
+            haptic: Some(haptic),
+        });
+    }
     Ok(Opened {
         input: open(spec, scenario)?,
         haptic: None,
@@ -497,7 +502,7 @@ mod tests {
         let e = open_with_haptics(
             "evdev:/nonexistent/event42",
             None,
-            &crate::devices::joystick::JoystickConfig::default(),
+            &crate::devices::DeviceConfigs::default(),
         )
         .err()
         .expect("no such device")

@@ -9,10 +9,11 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use operator_station::config::DriveConfig;
 use operator_station::demo::{self, DemoOptions};
+use operator_station::devices::DeviceConfigs;
 use operator_station::devices::evdev;
 use operator_station::devices::force::{FfEffect, ForceKind};
-use operator_station::devices::joystick::JoystickConfig;
 use operator_station::devices::listing;
+use operator_station::devices::serial;
 use operator_station::drive::{DriveOptions, drive_impaired};
 use operator_station::haptics::TerminalIndicator;
 use operator_station::input;
@@ -62,7 +63,8 @@ struct DevicesArgs {
 
 #[derive(clap::Args)]
 struct TestForceArgs {
-    /// The device: NAME (exact, or part of it) or PATH, as in `--input evdev:…`.
+    /// The device: NAME (exact, or part of it) or PATH, as in `--input
+    /// evdev:…`, or `serial:PATH` for the seed's serial haptic joystick.
     device: String,
     /// Direction of the force on the stick (degrees): 0 forward (away from
     /// you), 90 left, 180 back, 270 right.
@@ -74,7 +76,8 @@ struct TestForceArgs {
     /// How long to play it (s, at most 60).
     #[arg(long, default_value_t = 2.0)]
     seconds: f64,
-    /// A drive configuration whose [joystick] table sets force mode, gain and inversion.
+    /// A drive configuration whose [joystick] table sets force mode, gain and
+    /// inversion ([serial_joystick] for a `serial:` device).
     #[arg(long)]
     config: Option<PathBuf>,
 }
@@ -82,7 +85,8 @@ struct TestForceArgs {
 #[derive(clap::Args)]
 struct DemoArgs {
     /// Stick source: `keyboard`, `evdev:NAME_OR_PATH` (a joystick or
-    /// gamepad, see `devices`), `route` (the scenario's route, no human),
+    /// gamepad, see `devices`), `serial:PORT` (the seed's serial haptic
+    /// joystick), `route` (the scenario's route, no human),
     /// `model:careful|steady|hasty` (a simulated person with a narrow,
     /// delayed camera), `script:FILE.csv` (timed stick positions) or
     /// `route:SCENARIO.toml`.
@@ -106,7 +110,8 @@ struct DemoArgs {
     /// No live status line.
     #[arg(long)]
     quiet: bool,
-    /// A drive configuration whose [joystick] table to use with `--input evdev:…`.
+    /// A drive configuration whose [joystick] table to use with `--input
+    /// evdev:…` ([serial_joystick] with `--input serial:…`).
     #[arg(long)]
     joystick_config: Option<PathBuf>,
 }
@@ -175,7 +180,7 @@ fn main() -> ExitCode {
 }
 
 async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
-    let joystick = joystick_config(args.joystick_config.as_deref())?;
+    let devices = device_configs(args.joystick_config.as_deref())?;
     let outcome = demo::run(DemoOptions {
         robot: ServeConfig {
             scenario: args.scenario,
@@ -186,7 +191,7 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
         input: args.input,
         status_line: !args.quiet,
         time_limit_s: args.time_limit,
-        joystick,
+        devices,
         interrupt: Some(interrupt_flag()),
     })
     .await?;
@@ -221,7 +226,7 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     };
     let settings = file.overridden_by(args.flags).settle()?;
     // The input first: a missing joystick is said before any network setup.
-    let opened = input::open_with_haptics(&settings.input, None, &settings.joystick)?;
+    let opened = input::open_with_haptics(&settings.input, None, &settings.devices)?;
     let source = Box::new(input::Interruptible::new(opened.input, interrupt_flag()));
     let haptic = opened.haptic.unwrap_or_else(|| Box::new(TerminalIndicator::default()));
     let identity = Identity::load(&settings.certs, &settings.name)?;
@@ -292,42 +297,85 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     flag
 }
 
-/// The [joystick] table of a drive configuration file, or the defaults.
-fn joystick_config(path: Option<&std::path::Path>) -> anyhow::Result<JoystickConfig> {
+/// The [joystick] and [serial_joystick] tables of a drive configuration
+/// file, checked, or the defaults.
+fn device_configs(path: Option<&std::path::Path>) -> anyhow::Result<DeviceConfigs> {
     let Some(path) = path else {
-        return Ok(JoystickConfig::default());
+        return Ok(DeviceConfigs::default());
     };
-    let joystick = DriveConfig::load(path)?.joystick.unwrap_or_default();
+    let file = DriveConfig::load(path)?;
+    let joystick = file.joystick.unwrap_or_default();
     evdev::check_config(&joystick).with_context(|| format!("{}", path.display()))?;
-    Ok(joystick)
+    let serial = file.serial_joystick.unwrap_or_default();
+    serial.validate().with_context(|| format!("{}", path.display()))?;
+    Ok(DeviceConfigs { joystick, serial })
 }
 
 /// `devices`: the listing (exit 1 when there is nothing to list), or a calibration.
 fn devices_command(args: &DevicesArgs) -> anyhow::Result<ExitCode> {
     if let Some(device) = &args.calibrate {
-        let config = joystick_config(args.config.as_deref())?;
+        let config = device_configs(args.config.as_deref())?.joystick;
         let snippet = evdev::calibrate(device, &config, args.seconds, &mut |text| eprintln!("{text}"))?;
         println!("{snippet}");
         eprintln!("Paste this into the drive configuration (see deploy/operator.toml).");
         return Ok(ExitCode::SUCCESS);
     }
     let list = evdev::list_devices();
+    let ports = serial::list_ports();
     if list.devices.is_empty() {
         eprintln!("{}", listing::no_devices_message(list.dir_exists));
-        return Ok(ExitCode::from(1));
     }
     for device in &list.devices {
         println!("{device}");
     }
-    println!(
-        "Drive with one: --input evdev:PATH or --input \"evdev:NAME\"; check its force with `operator-station test-force NAME`."
-    );
-    Ok(ExitCode::SUCCESS)
+    if !list.devices.is_empty() {
+        println!(
+            "Drive with one: --input evdev:PATH or --input \"evdev:NAME\"; check its force with `operator-station test-force NAME`."
+        );
+    }
+    if ports.is_empty() {
+        eprintln!(
+            "No USB serial ports either: the seed's serial haptic joystick shows up as /dev/ttyACM* or /dev/ttyUSB* \
+             (on a UART, give its path: --input serial:/dev/ttyAMA0)."
+        );
+    } else {
+        println!("USB serial ports (the seed's haptic joystick: --input serial:PATH, test-force serial:PATH):");
+        for (path, what) in &ports {
+            println!("  {path}  {what}");
+        }
+    }
+    Ok(if list.devices.is_empty() && ports.is_empty() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// `test-force`: plays, stops, erases, and says what it did.
 fn test_force_command(args: &TestForceArgs) -> anyhow::Result<()> {
-    let config = joystick_config(args.config.as_deref())?;
+    let configs = device_configs(args.config.as_deref())?;
+    if let Some(path) = args.device.strip_prefix("serial:") {
+        eprintln!(
+            "Pushing the stick of {path} for {:.1} s: hold it lightly.",
+            args.seconds
+        );
+        let r = serial::test_force(
+            std::path::Path::new(path),
+            &configs.serial,
+            args.direction,
+            args.level,
+            args.seconds,
+        )?;
+        println!(
+            "{path} (firmware {}): sent duty x {} y {} ‰ for {:.1} s, then {} ‰; {} corrupt frames from the device.",
+            r.firmware, r.duty[0], r.duty[1], args.seconds, r.final_duty[0], r.corrupt_frames
+        );
+        if r.final_duty != [0, 0] {
+            anyhow::bail!("{path}: the release (zero duty) was not sent; unplug the joystick");
+        }
+        return Ok(());
+    }
+    let config = configs.joystick;
     let spec = evdev::ForceTestSpec {
         direction_deg: args.direction,
         level: args.level,

@@ -51,7 +51,7 @@ fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
         .collect::<Vec<_>>()
         .join("\n");
     let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
-    let j = config.settle().unwrap_or_else(|e| panic!("{e}")).joystick;
+    let j = config.settle().unwrap_or_else(|e| panic!("{e}")).devices.joystick;
     assert_eq!(j.deadman.as_deref(), Some("BTN_TRIGGER"));
     assert_eq!(j.force_gain, 0.8);
     assert_eq!(
@@ -60,6 +60,31 @@ fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
     );
     assert_eq!((j.forward.expo, j.forward.invert), (0.2, true));
     assert_eq!((j.left.axis.as_str(), j.left.min), ("ABS_X", None));
+}
+
+/// The commented-out [serial_joystick] example is valid too, once
+/// uncommented, and settles into what it says.
+#[test]
+fn deploy_operator_toml_serial_joystick_example_parses_when_uncommented() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let start = text.find("# [serial_joystick]\n").expect("the example [serial_joystick] table");
+    let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
+    let uncommented: String = text[..start]
+        .lines()
+        .chain(
+            text[start..]
+                .lines()
+                .map(|l| l.strip_prefix("# ").filter(|l| is_toml(l)).unwrap_or(l)),
+        )
+        .collect::<Vec<_>>()
+        .join("\n");
+    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    let s = config.settle().unwrap_or_else(|e| panic!("{e}")).devices.serial;
+    assert_eq!((s.baud, s.watchdog_ms), (115_200, 250));
+    assert_eq!((s.x.min, s.x.centre, s.x.max, s.x.invert), (4, 509, 1019, true));
+    assert_eq!((s.y.centre, s.y.invert), (511, true), "the untouched axis keeps its default");
+    assert_eq!((s.pwm.max_duty, s.pwm.min_duty), (0.6, 0.08));
 }
 
 /// The udev rule the permission errors point to is shipped, and each rule

@@ -15,8 +15,20 @@ pub mod evdev;
 pub mod force;
 pub mod joystick;
 pub mod listing;
+pub mod serial;
 
 use std::path::PathBuf;
+
+/// The configuration of every kind of device an `--input` may name: the
+/// `[joystick]` table (evdev) and the `[serial_joystick]` table (the seed's
+/// serial haptic joystick).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeviceConfigs {
+    /// Axes, deadman and force output of an `evdev:` input.
+    pub joystick: joystick::JoystickConfig,
+    /// Port settings, calibration and PWM limits of a `serial:` input.
+    pub serial: serial::SerialJoystickConfig,
+}
 
 /// A device that cannot be used, said so that the user knows what to do.
 #[derive(Debug, thiserror::Error)]
@@ -53,6 +65,14 @@ pub enum DeviceError {
         /// Each match, as `path "name"`.
         candidates: Vec<String>,
     },
+    /// A serial port exists but this user may not open it.
+    #[error(
+        "permission denied opening serial port {path}: install deploy/99-teleop-joystick.rules (see README \"Devices\") or add yourself to the `dialout` group (`sudo usermod -aG dialout $USER`, then log in again)"
+    )]
+    PortPermissionDenied {
+        /// The port.
+        path: PathBuf,
+    },
     /// The device went away while in use.
     #[error("{0} was unplugged")]
     Unplugged(String),
@@ -84,6 +104,9 @@ pub enum DeviceError {
         /// What is allowed.
         why: String,
     },
+    /// A `[serial_joystick]` number the device cannot work with.
+    #[error("[serial_joystick] {0}")]
+    SerialConfig(String),
     /// The calibration in the configuration is wrong.
     #[error("calibration of {axis}: {source}")]
     Calibration {
