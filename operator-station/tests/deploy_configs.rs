@@ -68,7 +68,9 @@ fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
 fn deploy_operator_toml_serial_joystick_example_parses_when_uncommented() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let start = text.find("# [serial_joystick]\n").expect("the example [serial_joystick] table");
+    let start = text
+        .find("# [serial_joystick]\n")
+        .expect("the example [serial_joystick] table");
     let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
     let uncommented: String = text[..start]
         .lines()
@@ -83,7 +85,11 @@ fn deploy_operator_toml_serial_joystick_example_parses_when_uncommented() {
     let s = config.settle().unwrap_or_else(|e| panic!("{e}")).devices.serial;
     assert_eq!((s.baud, s.watchdog_ms), (115_200, 250));
     assert_eq!((s.x.min, s.x.centre, s.x.max, s.x.invert), (4, 509, 1019, true));
-    assert_eq!((s.y.centre, s.y.invert), (511, true), "the untouched axis keeps its default");
+    assert_eq!(
+        (s.y.centre, s.y.invert),
+        (511, true),
+        "the untouched axis keeps its default"
+    );
     assert_eq!((s.pwm.max_duty, s.pwm.min_duty), (0.6, 0.08));
 }
 

@@ -611,10 +611,10 @@ fn garbage_frames_are_counted_and_do_not_move_the_robot() {
 }
 
 #[test]
-fn sim_can_runs_the_base_on_its_own_thread_on_the_real_clock() {
+fn sim_can_steps_the_base_with_the_loop_on_the_real_clock() {
     let scenario = hall();
-    let mut backend = SimCanBackend::start(&scenario, 5, base_config(), OdometryConfig::default())
-        .expect("the simulated base starts");
+    let mut backend =
+        SimCanBackend::new(&scenario, 5, base_config(), OdometryConfig::default()).expect("the simulated base starts");
     let start = backend.truth().expect("the simulator knows the truth");
     let clock = Instant::now();
     let period = Duration::from_millis(10);

@@ -8,7 +8,7 @@
 //!   into them and sends the drive commands, stopping the drives on any fault.
 //! - [`socket`]: [`SocketCanBus`], a Linux SocketCAN interface as a bus.
 //! - [`sim`]: [`SimCanBackend`], the backend over the simulated CAN base of
-//!   `sim-robot` on its own thread (`backend = "sim-can"`).
+//!   `sim-robot`, stepped with the control loop (`backend = "sim-can"`).
 
 pub mod backend;
 pub mod odometry;

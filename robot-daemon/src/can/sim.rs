@@ -1,14 +1,19 @@
 //! `backend = "sim-can"`: the whole CAN path without hardware. A
 //! [`SimCanBase`] (the scenario's plant, world and ring speaking the frame
-//! map) runs on its own thread on the real clock, stepping every
-//! millisecond or two on one port of an [`InProcessBus`]; a [`CanBackend`]
-//! drives it over another. The daemon above sees an ordinary
-//! [`Backend`], with the simulator's true pose for telemetry.
-
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+//! map) on one port of an [`InProcessBus`], and a [`CanBackend`] driving it
+//! over another. The daemon above sees an ordinary [`Backend`], with the
+//! simulator's true pose for telemetry.
+//!
+//! The base is stepped by the control loop itself, just before the backend
+//! reads the bus, as [`crate::backend::SimBackend`] steps its plant. Real
+//! modules are separate microcontrollers that never stall because the
+//! robot's computer is busy; a base on a thread of its own would, and on a
+//! loaded two-core machine its stalls past 50 ms read as a silent drive
+//! module (a base fault). Stepped with the loop, the frames, the codec, the
+//! odometry and the bus watchdog are all exercised and a stall of the loop
+//! stalls the modules' clock with it. The bus watchdog's own behaviour
+//! under real silences is tested on a virtual clock
+//! (`robot-daemon/tests/can_backend.rs`).
 
 use nalgebra::Isometry2;
 use sim_robot::can_base::{CanBaseConfig, SimCanBase};
@@ -25,9 +30,6 @@ use crate::core::sonar::SonarLayout;
 use crate::core::supervisor::Sensors;
 use crate::simulate::sonar_layout;
 
-/// How often the simulated base steps on its thread.
-pub const SIM_STEP: Duration = Duration::from_millis(1);
-
 /// The simulated CAN base cannot start.
 #[derive(Debug, thiserror::Error)]
 pub enum SimCanError {
@@ -37,17 +39,12 @@ pub enum SimCanError {
     /// The backend configuration.
     #[error(transparent)]
     Backend(#[from] CanConfigError),
-    /// The thread could not be spawned.
-    #[error("cannot start the simulated CAN base's thread: {0}")]
-    Thread(std::io::Error),
 }
 
-/// The CAN backend over a simulated base on its own thread.
+/// The CAN backend over a simulated base stepped with it.
 pub struct SimCanBackend {
     inner: CanBackend,
-    truth: Arc<Mutex<Isometry2<f64>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    base: SimCanBase,
 }
 
 /// The backend configuration that matches a simulated base: the scenario's
@@ -69,9 +66,9 @@ pub fn backend_config(scenario: &Scenario, base: &CanBaseConfig, odometry: Odome
 }
 
 impl SimCanBackend {
-    /// Starts the simulated base of `scenario` (noise seeded by `seed`) on
-    /// its thread, stepping every [`SIM_STEP`], and a backend for it.
-    pub fn start(
+    /// The simulated base of `scenario` (noise seeded by `seed`) and a
+    /// backend for it, on a bus of their own.
+    pub fn new(
         scenario: &Scenario,
         seed: u64,
         base: CanBaseConfig,
@@ -80,37 +77,8 @@ impl SimCanBackend {
         let bus = InProcessBus::new();
         let config = backend_config(scenario, &base, odometry);
         let inner = CanBackend::new(config, Box::new(bus.attach("master")))?;
-        let mut sim = SimCanBase::new(scenario, seed, base, Box::new(bus.attach("sim-can base")))?;
-        let truth = Arc::new(Mutex::new(sim.truth()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread = {
-            let (truth, stop) = (truth.clone(), stop.clone());
-            std::thread::Builder::new()
-                .name("sim-can".into())
-                .spawn(move || {
-                    let start = Instant::now();
-                    let mut due = start;
-                    while !stop.load(Ordering::Relaxed) {
-                        sim.step(start.elapsed().as_secs_f64());
-                        *truth.lock().unwrap_or_else(PoisonError::into_inner) = sim.truth();
-                        due += SIM_STEP;
-                        let now = Instant::now();
-                        if due > now {
-                            std::thread::sleep(due - now);
-                        } else {
-                            // Late (a stall): step at once, and skip the lost steps.
-                            due = now;
-                        }
-                    }
-                })
-                .map_err(SimCanError::Thread)?
-        };
-        Ok(SimCanBackend {
-            inner,
-            truth,
-            stop,
-            thread: Some(thread),
-        })
+        let base = SimCanBase::new(scenario, seed, base, Box::new(bus.attach("sim-can base")))?;
+        Ok(SimCanBackend { inner, base })
     }
 
     /// The backend (its faults, counters, odometry).
@@ -121,7 +89,7 @@ impl SimCanBackend {
 
 impl Backend for SimCanBackend {
     fn describe(&self) -> String {
-        format!("{} with a simulated base on its own thread", self.inner.describe())
+        format!("{} with a simulated base", self.inner.describe())
     }
 
     fn layout(&self) -> SonarLayout {
@@ -133,6 +101,9 @@ impl Backend for SimCanBackend {
     }
 
     fn sense(&mut self, now_s: f64) -> Sensors<'_> {
+        // The modules run up to now (and read the last period's command),
+        // then the master reads what they sent.
+        self.base.step(now_s);
         self.inner.sense(now_s)
     }
 
@@ -145,21 +116,10 @@ impl Backend for SimCanBackend {
     }
 
     fn truth(&self) -> Option<Isometry2<f64>> {
-        Some(*self.truth.lock().unwrap_or_else(PoisonError::into_inner))
+        Some(self.base.truth())
     }
 
     fn health(&self) -> Option<BaseHealth> {
         self.inner.health()
-    }
-}
-
-impl Drop for SimCanBackend {
-    /// Stops the base's thread (after the loop has halted the drives).
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            // A panic in the simulator has nothing left to clean up.
-            let _ = t.join();
-        }
     }
 }

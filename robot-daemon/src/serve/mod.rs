@@ -86,7 +86,7 @@ pub fn backend(settings: &ServeSettings) -> Result<Box<dyn Backend>, StartError>
             seed,
             base,
             odometry,
-        } => Ok(Box::new(SimCanBackend::start(
+        } => Ok(Box::new(SimCanBackend::new(
             scenario,
             *seed,
             (**base).clone(),
