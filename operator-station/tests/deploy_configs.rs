@@ -37,20 +37,7 @@ fn deploy_operator_toml_netem_example_parses_when_uncommented() {
 /// settles into what it says.
 #[test]
 fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let start = text.find("# [joystick]\n").expect("the example [joystick] table");
-    let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
-    let uncommented: String = text[..start]
-        .lines()
-        .chain(
-            text[start..]
-                .lines()
-                .map(|l| l.strip_prefix("# ").filter(|l| is_toml(l)).unwrap_or(l)),
-        )
-        .collect::<Vec<_>>()
-        .join("\n");
-    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    let config = uncommented_from("# [joystick]\n");
     let j = config.settle().unwrap_or_else(|e| panic!("{e}")).devices.joystick;
     assert_eq!(j.deadman.as_deref(), Some("BTN_TRIGGER"));
     assert_eq!(j.force_gain, 0.8);
@@ -66,22 +53,7 @@ fn deploy_operator_toml_joystick_example_parses_when_uncommented() {
 /// uncommented, and settles into what it says.
 #[test]
 fn deploy_operator_toml_serial_joystick_example_parses_when_uncommented() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let start = text
-        .find("# [serial_joystick]\n")
-        .expect("the example [serial_joystick] table");
-    let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
-    let uncommented: String = text[..start]
-        .lines()
-        .chain(
-            text[start..]
-                .lines()
-                .map(|l| l.strip_prefix("# ").filter(|l| is_toml(l)).unwrap_or(l)),
-        )
-        .collect::<Vec<_>>()
-        .join("\n");
-    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    let config = uncommented_from("# [serial_joystick]\n");
     let s = config.settle().unwrap_or_else(|e| panic!("{e}")).devices.serial;
     assert_eq!((s.baud, s.watchdog_ms), (115_200, 250));
     assert_eq!((s.x.min, s.x.centre, s.x.max, s.x.invert), (4, 509, 1019, true));
@@ -126,4 +98,25 @@ fn the_shipped_example_script_parses() {
     let (stick, done) = script.at(2.0);
     assert!(stick.deadman && !done && stick.x_m.x == 0.5);
     assert!(script.at(11.0).1, "the script ends after its last row");
+}
+
+/// deploy/operator.toml with every commented-out TOML line from `marker`
+/// on uncommented (a `#` comment after a value stays a comment).
+fn uncommented_from(marker: &str) -> DriveConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let start = text
+        .find(marker)
+        .unwrap_or_else(|| panic!("{marker:?} in {}", path.display()));
+    let is_toml = |l: &str| l.starts_with('[') || l.split_once(" = ").is_some_and(|(k, _)| !k.contains(' '));
+    let uncommented: String = text[..start]
+        .lines()
+        .chain(
+            text[start..]
+                .lines()
+                .map(|l| l.strip_prefix("# ").filter(|l| is_toml(l)).unwrap_or(l)),
+        )
+        .collect::<Vec<_>>()
+        .join("\n");
+    toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"))
 }

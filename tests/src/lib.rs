@@ -207,3 +207,28 @@ impl Recorder {
 pub fn speed(t: &Telemetry) -> f64 {
     t.feedback.twist[0].abs()
 }
+
+/// Waits, with no polling, for the robot's telemetry to satisfy `ok`; on a
+/// timeout the error shows the robot's speed, status, stop reason and base
+/// health then.
+pub async fn until(
+    robot: &RobotHandle,
+    what: &str,
+    within: Duration,
+    ok: impl FnMut(&Telemetry) -> bool,
+) -> anyhow::Result<Telemetry> {
+    let mut rx = robot.telemetry.clone();
+    match tokio::time::timeout(within, rx.wait_for(ok)).await {
+        Ok(t) => Ok(t?.clone()),
+        Err(_) => {
+            let now = robot.telemetry.borrow().clone();
+            anyhow::bail!(
+                "not {what} within {within:?}: u = {:.3} m/s, status {:?}, stop {:?}, base {:?}",
+                now.feedback.twist[0],
+                now.feedback.status,
+                now.stop,
+                now.base
+            )
+        }
+    }
+}

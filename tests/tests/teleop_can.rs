@@ -7,34 +7,9 @@
 
 use std::time::{Duration, Instant};
 
-use robot_daemon::serve::RobotHandle;
-use robot_daemon::serve::control::Telemetry;
 use teleop_protocol::Role;
 use teleop_protocol::robot_to_operator::Status;
-use teleop_tests::{OPEN_FLOOR, Pki, RawSession, forward, settings, start_robot};
-
-/// Waits, with no polling, for the robot's telemetry to satisfy `ok`.
-async fn until(
-    robot: &RobotHandle,
-    what: &str,
-    within: Duration,
-    ok: impl FnMut(&Telemetry) -> bool,
-) -> anyhow::Result<Telemetry> {
-    let mut rx = robot.telemetry.clone();
-    match tokio::time::timeout(within, rx.wait_for(ok)).await {
-        Ok(t) => Ok(t?.clone()),
-        Err(_) => {
-            let now = robot.telemetry.borrow().clone();
-            anyhow::bail!(
-                "not {what} within {within:?}: u = {:.3} m/s, status {:?}, stop {:?}, base {:?}",
-                now.feedback.twist[0],
-                now.feedback.status,
-                now.stop,
-                now.base
-            )
-        }
-    }
-}
+use teleop_tests::{OPEN_FLOOR, Pki, RawSession, forward, settings, start_robot, until};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_operator_drives_the_simulated_can_base_through_the_daemon() -> anyhow::Result<()> {

@@ -11,14 +11,13 @@ use std::time::{Duration, Instant};
 use operator_station::drive::DriveError;
 use robot_daemon::core::supervisor::StopReason;
 use robot_daemon::serve::RobotHandle;
-use robot_daemon::serve::control::Telemetry;
 use teleop_protocol::MAX_DATAGRAM_BYTES;
 use teleop_protocol::Role;
 use teleop_protocol::codec;
 use teleop_protocol::operator_to_robot as up;
 use teleop_protocol::quic::{read_message, write_message};
 use teleop_protocol::robot_to_operator::{self as down, Reject, Status};
-use teleop_tests::{OPEN_FLOOR, Pki, RawSession, Recorder, forward, settings, speed, start_robot};
+use teleop_tests::{OPEN_FLOOR, Pki, RawSession, Recorder, forward, settings, speed, start_robot, until};
 
 async fn open_floor_robot(pki: &Pki) -> anyhow::Result<RobotHandle> {
     let path = pki.scratch("open.toml");
@@ -185,28 +184,6 @@ async fn duplicated_reordered_and_late_commands_are_never_applied() -> anyhow::R
     raw.close();
     robot.shutdown().await.expect("loop ran");
     Ok(())
-}
-
-/// Waits, with no polling, for the robot's telemetry to satisfy `ok`.
-async fn until(
-    robot: &RobotHandle,
-    what: &str,
-    within: Duration,
-    ok: impl FnMut(&Telemetry) -> bool,
-) -> anyhow::Result<Telemetry> {
-    let mut rx = robot.telemetry.clone();
-    match tokio::time::timeout(within, rx.wait_for(ok)).await {
-        Ok(t) => Ok(t?.clone()),
-        Err(_) => {
-            let now = robot.telemetry.borrow().clone();
-            anyhow::bail!(
-                "not {what} within {within:?}: u = {:.3} m/s, status {:?}, stop {:?}",
-                now.feedback.twist[0],
-                now.feedback.status,
-                now.stop
-            )
-        }
-    }
 }
 
 /// The next control message from the robot on `session`, within `within`.
