@@ -54,7 +54,7 @@ struct DevicesArgs {
     #[arg(long, value_name = "DEVICE")]
     calibrate: Option<String>,
     /// How long to record for --calibrate (s).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = positive_seconds)]
     seconds: f64,
     /// A drive configuration whose [joystick] table names the axes to calibrate.
     #[arg(long)]
@@ -68,13 +68,13 @@ struct TestForceArgs {
     device: String,
     /// Direction of the force on the stick (degrees): 0 forward (away from
     /// you), 90 left, 180 back, 270 right.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = finite)]
     direction: f64,
     /// Strength, 0…1 of the device's full force (times force_gain).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = unit_level)]
     level: f64,
     /// How long to play it (s, at most 60).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
     seconds: f64,
     /// A drive configuration whose [joystick] table sets force mode, gain and
     /// inversion ([serial_joystick] for a `serial:` device).
@@ -492,4 +492,34 @@ fn causes(e: &anyhow::Error) -> String {
         last = text;
     }
     line
+}
+
+/// A finite number, for angles.
+fn finite(text: &str) -> Result<f64, String> {
+    text.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| format!("`{text}` is not a finite number"))
+}
+
+/// A duration in seconds: finite and positive.
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    let v = finite(text)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{text}` is not a positive number of seconds"))
+    }
+}
+
+/// A force level, 0…1 of full scale.
+fn unit_level(text: &str) -> Result<f64, String> {
+    let v = finite(text)?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "level {v} is outside 0…1 (a fraction of the device's full force)"
+        ))
+    }
 }

@@ -67,7 +67,8 @@ impl AxisCalibration {
     pub fn from_range(min: i32, max: i32) -> AxisCalibration {
         AxisCalibration {
             min,
-            centre: min + (max - min) / 2,
+            // In i64: the span of two extreme i32 counts overflows i32.
+            centre: ((i64::from(min) + i64::from(max)) / 2) as i32,
             max,
             dead_zone: DEFAULT_DEAD_ZONE,
             invert: false,
@@ -229,6 +230,18 @@ mod tests {
         assert_eq!(e.normalize(100), 1.0);
         let half = AxisCalibration { expo: 0.5, ..c };
         assert!((half.normalize(-50) + (0.25 + 0.0625)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_widest_range_neither_overflows_nor_leaves_minus_one_to_one() {
+        let c = AxisCalibration {
+            dead_zone: 0.0,
+            ..AxisCalibration::from_range(i32::MIN, i32::MAX)
+        };
+        assert_eq!(c.centre, 0);
+        assert_eq!(c.normalize(i32::MIN), -1.0);
+        assert_eq!(c.normalize(i32::MAX), 1.0);
+        assert_eq!(c.normalize(0), 0.0);
     }
 
     #[test]

@@ -42,7 +42,7 @@ use super::force::{
 };
 use super::joystick::{
     AxisMap, CalibrationRecorder, JoystickConfig, JoystickEvent, JoystickMap, JoystickState, JoystickStatus,
-    ReportedRange, SnippetAxes,
+    ReportedRange, SnippetAxes, restatement,
 };
 use super::listing::{self, Access, AxisInfo, Candidate, DeviceId, DeviceInfo, Selector};
 use crate::haptics::HapticSink;
@@ -511,15 +511,18 @@ pub fn calibrate(
         }
     }
     let mut recorder = CalibrationRecorder::new(info.axes.iter().map(|a| (a.code, a.value)));
+    // Calibration records only what the stick does: nothing is restated.
     let mut source = EvdevEvents {
         device: open_device(&path, false)?,
+        map: None,
     };
     progress(&format!(
         "Calibrating `{device}` ({}): the rest points are where the axes are now.\n\
          Move the stick to every end, slowly, for {seconds:.0} s; press the button you want as the deadman.",
         path.display()
     ));
-    let end = Instant::now() + Duration::from_secs_f64(seconds.clamp(1.0, 600.0));
+    // NaN reads as the shortest recording rather than a panic.
+    let end = Instant::now() + Duration::try_from_secs_f64(seconds.clamp(1.0, 600.0)).unwrap_or(Duration::from_secs(1));
     while Instant::now() < end {
         let events = source.wait(READ_TIMEOUT).map_err(|e| DeviceError::io(&path, e))?;
         for e in &events {
@@ -1001,26 +1004,14 @@ impl Backend for EvdevBackend {
         map: &JoystickMap,
     ) -> Result<(Box<dyn EventSource>, Vec<JoystickEvent>), DeviceError> {
         let device = open_device(path, false)?;
-        let abs = device.get_abs_state().map_err(|e| DeviceError::io(path, e))?;
-        let keys = device.get_key_state().map_err(|e| DeviceError::io(path, e))?;
-        let supported = device.supported_absolute_axes();
-        let mut initial = Vec::new();
-        for code in [map.forward.code, map.left.code] {
-            if supported.is_some_and(|s| s.contains(AbsoluteAxisCode(code)))
-                && let Some(info) = abs.get(usize::from(code))
-            {
-                initial.push(JoystickEvent::Axis {
-                    code,
-                    value: info.value,
-                });
-            }
-        }
-        initial.push(JoystickEvent::Button {
-            code: map.deadman,
-            pressed: keys.contains(KeyCode::new(map.deadman)),
-        });
-        initial.push(JoystickEvent::Sync);
-        Ok((Box::new(EvdevEvents { device }), initial))
+        let initial = kernel_state(&device, map, true).map_err(|e| DeviceError::io(path, e))?;
+        Ok((
+            Box::new(EvdevEvents {
+                device,
+                map: Some(*map),
+            }),
+            initial,
+        ))
     }
 
     fn open_force(&self, path: &Path) -> Result<Box<dyn ForceDevice>, DeviceError> {
@@ -1151,10 +1142,37 @@ fn describe(path: &Path) -> DeviceInfo {
     }
 }
 
+/// The mapped axes and the deadman as the kernel holds them now, as events
+/// (see [`restatement`]).
+fn kernel_state(device: &Device, map: &JoystickMap, presses: bool) -> io::Result<Vec<JoystickEvent>> {
+    let abs = device.get_abs_state()?;
+    let keys = device.get_key_state()?;
+    let supported = device.supported_absolute_axes();
+    let value = |code: u16| {
+        supported
+            .is_some_and(|s| s.contains(AbsoluteAxisCode(code)))
+            .then(|| abs.get(usize::from(code)).map(|info| info.value))
+            .flatten()
+    };
+    Ok(restatement(
+        [
+            (map.forward.code, value(map.forward.code)),
+            (map.left.code, value(map.left.code)),
+        ],
+        (map.deadman, keys.contains(KeyCode::new(map.deadman))),
+        presses,
+    ))
+}
+
 /// A device's events through `poll` and evdev's `fetch_events` (which
-/// resynchronises after the kernel drops events, `SYN_DROPPED`).
+/// resynchronises after the kernel drops events, `SYN_DROPPED`, but only on
+/// the next read: a still stick sends none, so a quiet poll period restates
+/// the kernel's state instead, and a release or a return to centre lost in
+/// the overflow does not hold until the stick moves again).
 struct EvdevEvents {
     device: Device,
+    /// What to restate after a quiet poll period, if anything.
+    map: Option<JoystickMap>,
 }
 
 impl EventSource for EvdevEvents {
@@ -1163,7 +1181,13 @@ impl EventSource for EvdevEvents {
             let ms = u16::try_from(timeout.as_millis()).unwrap_or(u16::MAX);
             let mut fds = [PollFd::new(self.device.as_fd(), PollFlags::POLLIN)];
             match poll(&mut fds, PollTimeout::from(ms)) {
-                Ok(0) | Err(nix::errno::Errno::EINTR) => return Ok(Vec::new()),
+                Ok(0) => {
+                    return match &self.map {
+                        Some(map) => kernel_state(&self.device, map, false),
+                        None => Ok(Vec::new()),
+                    };
+                }
+                Err(nix::errno::Errno::EINTR) => return Ok(Vec::new()),
                 Ok(_) => {}
                 Err(e) => return Err(e.into()),
             }

@@ -229,6 +229,24 @@ pub enum JoystickStatus {
     },
 }
 
+/// A device's state as the kernel holds it, as events: each axis's value
+/// (where the device has the axis), the deadman, and a frame end. With
+/// `presses` false (restating a quiet device) a held deadman is left out: a
+/// press only ever counts from an event, so restating can release the
+/// deadman but never arm it.
+pub fn restatement(axes: [(u16, Option<i32>); 2], deadman: (u16, bool), presses: bool) -> Vec<JoystickEvent> {
+    let mut events: Vec<JoystickEvent> = axes
+        .into_iter()
+        .filter_map(|(code, value)| value.map(|value| JoystickEvent::Axis { code, value }))
+        .collect();
+    let (code, pressed) = deadman;
+    if presses || !pressed {
+        events.push(JoystickEvent::Button { code, pressed });
+    }
+    events.push(JoystickEvent::Sync);
+    events
+}
+
 /// The joystick's state machine. Time is seconds on any clock the caller
 /// keeps steady; it only dates the state changes.
 #[derive(Debug, Clone)]
@@ -539,6 +557,28 @@ mod tests {
         assert!(!j.stick().deadman);
         feed(&mut j, 0.4, &[button(BTN_TRIGGER, true), Sync]);
         assert!(j.stick().deadman, "pressed again");
+    }
+
+    /// A release and a return to centre lost when the kernel dropped events
+    /// (SYN_DROPPED) are restated from its state while the stick is still;
+    /// a restated press never arms.
+    #[test]
+    fn restating_a_quiet_device_releases_what_was_lost_and_never_arms() {
+        let mut j = opened();
+        feed(&mut j, 0.1, &[axis(ABS_Y, 0), button(BTN_TRIGGER, true), Sync]);
+        assert!(j.stick().deadman && j.stick().x_m.x == 1.0);
+        // The kernel says: centred, trigger up.
+        let lost = restatement([(ABS_Y, Some(500)), (ABS_X, Some(500))], (BTN_TRIGGER, false), false);
+        feed(&mut j, 0.2, &lost);
+        assert_eq!(j.stick(), Stick::default());
+        // The kernel says the trigger is down again: restated, it counts for nothing.
+        let held = restatement([(ABS_Y, Some(0)), (ABS_X, None)], (BTN_TRIGGER, true), false);
+        assert_eq!(held, vec![axis(ABS_Y, 0), Sync]);
+        feed(&mut j, 0.3, &held);
+        assert!(!j.stick().deadman, "a restated press does not arm");
+        // On open the press is stated, as the state machine expects.
+        let first = restatement([(ABS_Y, None), (ABS_X, None)], (BTN_TRIGGER, true), true);
+        assert_eq!(first, vec![button(BTN_TRIGGER, true), Sync]);
     }
 
     #[test]

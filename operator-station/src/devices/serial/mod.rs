@@ -106,22 +106,25 @@ impl SerialJoystickConfig {
         if !(50..=1000).contains(&self.watchdog_ms) {
             return bad(format!("watchdog_ms = {} is outside 50…1000", self.watchdog_ms));
         }
-        if self.pwm_period_ms == 0 || self.pwm_period_ms * 2 > u64::from(self.watchdog_ms) {
+        if self.pwm_period_ms == 0 || self.pwm_period_ms.saturating_mul(2) > u64::from(self.watchdog_ms) {
             return bad(format!(
                 "pwm_period_ms = {} must be at least 1 and at most half of watchdog_ms ({}), \
                  or one late frame trips the device's watchdog",
                 self.pwm_period_ms, self.watchdog_ms
             ));
         }
-        for (name, v) in [
-            ("heartbeat_period_ms", self.heartbeat_period_ms),
-            ("silent_after_ms", self.silent_after_ms),
-            ("hold_duty_ms", self.hold_duty_ms),
-            ("reopen_period_ms", self.reopen_period_ms),
-            ("hello_retry_ms", self.hello_retry_ms),
+        // The upper bounds are safety limits: a silent device must release
+        // the deadman soon, and no period may be so long that a deadline
+        // overflows the clock and ends the I/O thread.
+        for (name, v, max) in [
+            ("silent_after_ms", self.silent_after_ms, 1_000),
+            ("hold_duty_ms", self.hold_duty_ms, 10_000),
+            ("heartbeat_period_ms", self.heartbeat_period_ms, 10_000),
+            ("reopen_period_ms", self.reopen_period_ms, 10_000),
+            ("hello_retry_ms", self.hello_retry_ms, 10_000),
         ] {
-            if v < 10 {
-                return bad(format!("{name} = {v} is below 10 ms"));
+            if !(10..=max).contains(&v) {
+                return bad(format!("{name} = {v} is outside 10…{max} ms"));
             }
         }
         Ok(())
@@ -193,15 +196,21 @@ pub fn test_force(
         });
     }
     let (_input, mut haptics) = joystick.split();
-    let a = direction_deg.to_radians();
-    let level = level.clamp(0.0, 1.0);
+    let a = if direction_deg.is_finite() {
+        direction_deg.to_radians()
+    } else {
+        0.0
+    };
+    // A NaN level is no force (`pwm_duty` gives zero for a non-finite torque too).
+    let level = if level.is_finite() { level.clamp(0.0, 1.0) } else { 0.0 };
     let torque = Torque {
         tau: [level * a.cos(), level * a.sin()],
         saturated: false,
         fade: 1.0,
     };
     let period = Duration::from_millis(config.pwm_period_ms);
-    let end = Instant::now() + Duration::from_secs_f64(seconds.clamp(0.0, 60.0));
+    // NaN plays nothing rather than panicking.
+    let end = Instant::now() + Duration::try_from_secs_f64(seconds.clamp(0.0, 60.0)).unwrap_or(Duration::ZERO);
     let mut duty = [0, 0];
     while Instant::now() < end {
         haptics.render(&torque);
@@ -610,6 +619,29 @@ mod tests {
                 ..d()
             })
             .contains("silent_after_ms")
+        );
+        // Too long is refused too: a silent device must release the
+        // deadman soon, and a huge period must not overflow a deadline.
+        assert!(
+            e(SerialJoystickConfig {
+                silent_after_ms: 5_000,
+                ..d()
+            })
+            .contains("silent_after_ms = 5000 is outside 10…1000 ms")
+        );
+        assert!(
+            e(SerialJoystickConfig {
+                hold_duty_ms: u64::MAX,
+                ..d()
+            })
+            .contains("hold_duty_ms")
+        );
+        assert!(
+            e(SerialJoystickConfig {
+                pwm_period_ms: u64::MAX,
+                ..d()
+            })
+            .contains("pwm_period_ms")
         );
         let mut bad_axis = d();
         bad_axis.y.centre = 5000;
