@@ -30,6 +30,26 @@ enum Command {
     /// Manage certificates.
     #[command(subcommand)]
     Certs(CertsCommand),
+    /// Watch a CAN bus through the frame map (deploy/can-frame-map.md): every
+    /// frame named and decoded, then each frame's rate against the map's.
+    CanMonitor(CanMonitorArgs),
+}
+
+#[derive(clap::Args)]
+struct CanMonitorArgs {
+    /// The SocketCAN interface (it must be up: `ip link set can0 up type can bitrate 500000`).
+    #[arg(long, default_value = "can0", conflicts_with = "sim")]
+    interface: String,
+    /// Watch the simulated CAN base (the built-in scenario, no master
+    /// driving it) instead of an interface.
+    #[arg(long)]
+    sim: bool,
+    /// How long to watch (s).
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Print only the summary, not every frame.
+    #[arg(long)]
+    summary_only: bool,
 }
 
 #[derive(clap::Args)]
@@ -115,6 +135,7 @@ fn main() -> ExitCode {
             robot_name,
             operators,
         }) => certs_init(&out, &robot_name, &operators),
+        Command::CanMonitor(args) => can_monitor_command(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -139,6 +160,64 @@ impl From<anyhow::Error> for Failure {
     fn from(e: anyhow::Error) -> Self {
         Failure::Other(e)
     }
+}
+
+/// `can-monitor`: reads the bus without sending anything (the simulated
+/// base is stepped on the real clock), printing each frame and a summary.
+fn can_monitor_command(args: &CanMonitorArgs) -> Result<(), Failure> {
+    use robot_daemon::can::SocketCanBus;
+    use robot_daemon::can::monitor::Monitor;
+    use robot_daemon::serve::config::BUILTIN_SCENARIO;
+    use sim_robot::can_base::{CanBaseConfig, SimCanBase};
+    use teleop_protocol::can::{CanBus, InProcessBus};
+
+    if !(args.seconds.is_finite() && args.seconds > 0.0) {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--seconds {} is not a positive number of seconds",
+            args.seconds
+        )));
+    }
+    let (mut bus, mut base): (Box<dyn CanBus>, Option<SimCanBase>) = if args.sim {
+        let scenario =
+            Scenario::parse(BUILTIN_SCENARIO, "built-in cluttered-room.toml").map_err(|e| Failure::Other(e.into()))?;
+        let wire = InProcessBus::new();
+        let base = SimCanBase::new(
+            &scenario,
+            scenario.seed,
+            CanBaseConfig::default(),
+            Box::new(wire.attach("sim-can base")),
+        )
+        .map_err(|e| Failure::Other(e.into()))?;
+        (Box::new(wire.attach("monitor")), Some(base))
+    } else {
+        let bus = SocketCanBus::open(&args.interface).map_err(|e| Failure::Input(e.into()))?;
+        (Box::new(bus), None)
+    };
+    eprintln!(
+        "Watching {} for {:.1} s (sending nothing).",
+        bus.describe(),
+        args.seconds
+    );
+    use std::io::Write as _;
+    let mut monitor = Monitor::new();
+    let clock = Instant::now();
+    let mut stdout = std::io::stdout().lock();
+    while clock.elapsed().as_secs_f64() < args.seconds {
+        let now_s = clock.elapsed().as_secs_f64();
+        if let Some(base) = &mut base {
+            base.step(now_s);
+        }
+        while let Some(event) = bus.try_recv() {
+            let line = monitor.event(now_s, &event);
+            if !args.summary_only {
+                // A closed pipe (`| head`) ends the listing, not the watch.
+                let _ = writeln!(stdout, "{line}");
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let _ = write!(stdout, "{}", monitor.summary(clock.elapsed().as_secs_f64()));
+    Ok(())
 }
 
 fn serve_command(args: ServeArgs) -> Result<(), Failure> {

@@ -7,10 +7,13 @@
 //! - [`backend`]: [`CanBackend`], the glue that drains a [`teleop_protocol::can::CanBus`]
 //!   into them and sends the drive commands, stopping the drives on any fault.
 //! - [`socket`]: [`SocketCanBus`], a Linux SocketCAN interface as a bus.
+//! - [`monitor`]: `robot-daemon can-monitor`, a bus watched through the
+//!   frame map for bringing a base up.
 //! - [`sim`]: [`SimCanBackend`], the backend over the simulated CAN base of
 //!   `sim-robot`, stepped with the control loop (`backend = "sim-can"`).
 
 pub mod backend;
+pub mod monitor;
 pub mod odometry;
 pub mod scan;
 pub mod sim;
