@@ -854,6 +854,53 @@ fn a_base_fault_brakes_and_needs_the_deadman_released_once_it_clears() {
     assert!(end.drive.u > 0.3, "should drive after the fault: {:?}", end.drive);
 }
 
+/// Review finding: a deadman released *during* a base fault re-armed the
+/// robot (only the tick the fault appeared disarmed it), so an operator
+/// who let go and grabbed the stick again during a bus-off drove the
+/// moment the fault cleared. The release must come after the fault has
+/// cleared, as after an e-stop reset.
+#[test]
+fn a_deadman_released_during_a_base_fault_does_not_rearm_the_robot() {
+    let mut rig = Rig::free_space();
+    let cruise = rig.run(2.0, Some([0.8, 0.0]));
+    assert!(cruise.last().is_some_and(|s| s.tick.drive.u > 0.5), "not driving");
+
+    rig.fault = Some(BaseFault::Bus(robot_daemon::core::fault::BusFault::BusOff));
+    rig.run(1.0, Some([0.8, 0.0]));
+    // Still in the fault: the operator lets go, then grabs the stick again.
+    let mut released = 0;
+    for _ in 0..rig.ticks_per_command * 3 {
+        if rig.command_due() {
+            assert_eq!(rig.send([0.8, 0.0], false), Ok(()));
+            released += 1;
+        }
+        let s = rig.advance();
+        assert_eq!(s.tick.stop, Some(StopReason::BaseFault), "at {:.2} s", s.t);
+    }
+    assert!(released >= 2, "{released} released commands during the fault");
+    let regrabbed = rig.run(0.5, Some([0.8, 0.0]));
+    assert!(regrabbed.iter().all(Sample::still));
+
+    // The fault clears with the stick held: still, for want of a release.
+    rig.fault = None;
+    let held = rig.run(1.0, Some([0.8, 0.0]));
+    for s in &held {
+        assert!(s.still(), "drove on a release made during the fault at {:.2} s", s.t);
+        assert_eq!(s.tick.stop, Some(StopReason::Deadman), "at {:.2} s", s.t);
+    }
+    // Released after the fault, then held: it drives.
+    for _ in 0..rig.ticks_per_command * 2 {
+        if rig.command_due() {
+            assert_eq!(rig.send([0.8, 0.0], false), Ok(()));
+        }
+        assert!(rig.advance().still());
+    }
+    let moving = rig.run(1.0, Some([0.8, 0.0]));
+    let end = moving.last().expect("a second of ticks").tick;
+    assert_eq!(end.stop, None);
+    assert!(end.drive.u > 0.3, "should drive after a fresh release: {:?}", end.drive);
+}
+
 // 6. Leaving and the lease --------------------------------------------------
 
 #[test]

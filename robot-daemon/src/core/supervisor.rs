@@ -13,7 +13,8 @@
 //! off or turn away (see [`super::servo`]). Only the e-stop holds it still
 //! until a controller resets it and lets go of the deadman once, and a base
 //! fault (see [`super::fault`]) until the base reports none and the
-//! controller has let go of the deadman once.
+//! controller has let go of the deadman once since (a release during the
+//! fault does not count).
 
 use std::collections::HashSet;
 
@@ -135,7 +136,8 @@ pub struct Sensors<'a> {
     /// Why the base cannot be trusted to move, if it cannot (the most
     /// important of its faults; the backend keeps the full list). While one
     /// is reported the robot brakes, and when it clears the operator must
-    /// release the deadman once before the robot moves again.
+    /// release the deadman once (after it has cleared) before the robot
+    /// moves again.
     pub fault: Option<BaseFault>,
 }
 
@@ -347,7 +349,10 @@ impl Supervisor {
         match result {
             Ok(()) => {
                 self.counters.commands_applied += 1;
-                if !command.enable {
+                // A release counts only once the base is well: one made
+                // during a fault must not arm a stick grabbed again
+                // before the fault clears.
+                if !command.enable && self.base_fault.is_none() {
                     self.armed = true;
                 }
                 self.watchdog.feed(arrived_s);
@@ -464,10 +469,12 @@ impl Supervisor {
         self.last_tick_s = Some(now_s);
         self.pose = sensors.odometry;
         self.counters.contacts = sensors.contacts;
-        if sensors.fault.is_some() && self.base_fault.is_none() {
+        if sensors.fault.is_some() {
             // When the fault clears the stick may still be held: the robot
-            // stays still until the deadman has been released once, as after
-            // an e-stop reset.
+            // stays still until the deadman has been released once *after*
+            // it, as after an e-stop reset. Disarmed on every faulted tick,
+            // not only the first: a release during the fault (which arrives
+            // between ticks) must not count.
             self.armed = false;
         }
         self.base_fault = sensors.fault;
