@@ -12,6 +12,7 @@
 //! network namespace where the kernel has the module; skipped otherwise).
 
 use std::process::Command as Process;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::Isometry2;
@@ -256,6 +257,81 @@ impl Rig {
         );
         last
     }
+}
+
+/// What the test does to the drive module's frames on their way out of
+/// the simulated base: the simulator has no way to reset or half-silence
+/// its drive, so the test does it on the wire.
+#[derive(Debug, Default)]
+struct DriveTamper {
+    /// ENCODERS frames are not sent.
+    drop_encoders: bool,
+    /// DRIVE_STATUS frames are not sent.
+    drop_status: bool,
+    /// Subtracted from every count sent: a drive that reset counts from 0.
+    offset: (i32, i32),
+    /// The counts the base last produced (before the offset).
+    last: (i32, i32),
+}
+
+impl DriveTamper {
+    /// From now on the counts restart from 0, as after a reset.
+    fn restart_counts(&mut self) {
+        self.offset = self.last;
+    }
+}
+
+/// The base's port, through a [`DriveTamper`].
+struct TamperedPort {
+    inner: Box<dyn CanBus>,
+    tamper: Arc<Mutex<DriveTamper>>,
+}
+
+impl CanBus for TamperedPort {
+    fn send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
+        let mut t = self.tamper.lock().expect("no test thread panicked holding the tamper");
+        match CanMessage::decode(frame) {
+            Ok(CanMessage::Encoders { right, left }) => {
+                t.last = (right, left);
+                if t.drop_encoders {
+                    return Ok(());
+                }
+                let shifted = CanMessage::Encoders {
+                    right: right.wrapping_sub(t.offset.0),
+                    left: left.wrapping_sub(t.offset.1),
+                };
+                self.inner.send(&shifted.encode())
+            }
+            Ok(CanMessage::DriveStatus { .. }) if t.drop_status => Ok(()),
+            _ => self.inner.send(frame),
+        }
+    }
+
+    fn try_recv(&mut self) -> Option<can::BusEvent> {
+        self.inner.try_recv()
+    }
+
+    fn describe(&self) -> String {
+        format!("tampered {}", self.inner.describe())
+    }
+}
+
+impl Rig {
+    /// A rig whose drive module's frames pass through the returned tamper.
+    fn tampered(heading: HeadingSource) -> (Rig, Arc<Mutex<DriveTamper>>) {
+        let bus = InProcessBus::new();
+        let tamper = Arc::new(Mutex::new(DriveTamper::default()));
+        let base = TamperedPort {
+            inner: Box::new(bus.attach("base")),
+            tamper: Arc::clone(&tamper),
+        };
+        let master = bus.attach("master");
+        (Rig::on(bus, Box::new(master), Box::new(base), heading), tamper)
+    }
+}
+
+fn tamper(t: &Arc<Mutex<DriveTamper>>) -> std::sync::MutexGuard<'_, DriveTamper> {
+    t.lock().expect("no test thread panicked holding the tamper")
 }
 
 /// The distance between two poses (m).
@@ -608,6 +684,86 @@ fn garbage_frames_are_counted_and_do_not_move_the_robot() {
     intruder.send(&other).expect("the in-process bus takes every frame");
     let samples = rig.run(0.02, Some(([0.6, 0.0], false)));
     assert_eq!(samples[0].fault, Some(BaseFault::OtherMaster));
+}
+
+/// Review finding: a drive that reset was marked as a module fault but its
+/// counts were not re-baselined, so the restart from 0 was read as a jump
+/// (or, judged over a long silence, integrated as motion). The boot-up
+/// heartbeat now re-baselines: no jump, and the odometry stays with the
+/// truth.
+#[test]
+fn a_drive_that_boots_again_is_rebaselined_not_a_jump() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Encoders);
+    rig.wheels(0.3, 0.0, 0.0);
+    rig.wheels(4.0, 0.5, 0.5);
+    assert!(rig.backend.odometry().pose().translation.x > 2.5);
+    let before = rig.backend.counters();
+    // A quick reset: 30 ms without drive frames (under the silence limit),
+    // its boot-up, then counts from 0.
+    tamper(&t).drop_encoders = true;
+    rig.wheels(0.03, 0.5, 0.5);
+    let mut node = rig.bus.attach("rebooted drive");
+    let boot_up = CanMessage::Heartbeat {
+        node: can::node::DRIVE,
+        state: can::NmtState::BootUp,
+    };
+    node.send(&boot_up.encode())
+        .expect("the in-process bus takes every frame");
+    {
+        let mut t = tamper(&t);
+        t.restart_counts();
+        t.drop_encoders = false;
+    }
+    rig.wheels(0.5, 0.5, 0.5);
+    let c = rig.backend.counters();
+    assert_eq!(c.watchdog.encoder_jumps, 0, "{c:?}");
+    assert_eq!(c.encoder_rebaselines, before.encoder_rebaselines + 1, "{c:?}");
+    assert_eq!(c.watchdog.silences, before.watchdog.silences, "not a silence: {c:?}");
+    // The boot-up is a module fault until the drive says operational: the
+    // wheels stopped. What the odometry missed is the 30 ms without frames
+    // and one increment at 0.5 m/s, under 3 cm.
+    assert_eq!(rig.sim.wheel_speeds(), (0.0, 0.0));
+    let (dp, dh) = rig.odometry_error();
+    assert!(dp < 0.03 && dh < 1e-3, "odometry off by {dp:.4} m, {dh:.5} rad");
+}
+
+/// Review finding: the jump limit grew with the silence (5 m/s × the
+/// gap), so a drive that browned out after 2 m, was silent 1 s and came
+/// back counting from 0, its boot-up lost, was integrated as 2 m of motion
+/// backwards. The first counts after a silence now only set the
+/// reference.
+#[test]
+fn the_first_counts_after_a_drive_silence_are_not_integrated() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Encoders);
+    rig.wheels(0.3, 0.0, 0.0);
+    rig.wheels(4.0, 0.5, 0.5);
+    let before = rig.backend.counters();
+    {
+        let mut t = tamper(&t);
+        t.drop_encoders = true;
+        t.drop_status = true;
+    }
+    rig.wheels(1.0, 0.5, 0.5);
+    assert!(
+        rig.backend.faults().contains(&BaseFault::Silent(BaseModule::Drive)),
+        "{:?}",
+        rig.backend.faults()
+    );
+    {
+        let mut t = tamper(&t);
+        t.restart_counts();
+        t.drop_encoders = false;
+        t.drop_status = false;
+    }
+    rig.wheels(0.5, 0.5, 0.5);
+    let c = rig.backend.counters();
+    assert_eq!(c.watchdog.encoder_jumps, 0, "{c:?}");
+    assert_eq!(c.encoder_rebaselines, before.encoder_rebaselines + 1, "{c:?}");
+    // The silence stopped the drives within 50 ms and a period; the
+    // odometry missed that much travel at 0.5 m/s, not 2 m.
+    assert_eq!(rig.sim.wheel_speeds(), (0.0, 0.0));
+    let (dp, dh) = rig.odometry_error();
+    assert!(dp < 0.04 && dh < 1e-3, "odometry off by {dp:.4} m, {dh:.5} rad");
 }
 
 #[test]

@@ -92,6 +92,9 @@ pub struct CanCounters {
     pub drive_stops: u64,
     /// Times the drive reported that its own command watchdog stopped it.
     pub drive_watchdog_stops: u64,
+    /// Times the odometry forgot the encoder counts (the drive booted, or
+    /// came back from a silence) instead of integrating across.
+    pub encoder_rebaselines: u64,
     /// Drains that stopped at [`MAX_EVENTS_PER_SENSE`] with events left.
     pub drains_capped: u64,
     /// The bus watchdog's counts.
@@ -189,6 +192,7 @@ impl CanBackend {
             scans,
             incomplete_scans: incomplete,
             watchdog: self.watchdog.counts(),
+            encoder_rebaselines: self.odometry.rebaselines(),
             ..self.counters
         }
     }
@@ -225,6 +229,13 @@ impl CanBackend {
         use BaseModule::*;
         match message {
             CanMessage::Encoders { right, left } => {
+                if self.watchdog.is_silent(Drive) {
+                    // The first counts after a silence are not trusted as
+                    // one increment (a drive that reset without its boot-up
+                    // reaching us counts from 0): they only set the
+                    // reference.
+                    self.odometry.rebaseline();
+                }
                 self.watchdog.heard(Drive, now_s);
                 if let Err(jump) = self.odometry.encoders(right, left, now_s) {
                     self.watchdog.event(BaseFault::EncoderJump, now_s);
@@ -275,7 +286,18 @@ impl CanBackend {
                 self.bumpers = contacts;
             }
             CanMessage::Heartbeat { node: n, state } => match module_of(n) {
-                Some(m) => self.set_nmt_fault(m, state != NmtState::Operational),
+                Some(m) => {
+                    if state == NmtState::BootUp {
+                        // The node reset: its counters and seqs restarted
+                        // from 0 (the frame map's re-baselining rule).
+                        match m {
+                            Drive => self.odometry.rebaseline(),
+                            Imu => self.odometry.gyro_restarted(),
+                            Sonar | Bumper => {}
+                        }
+                    }
+                    self.set_nmt_fault(m, state != NmtState::Operational)
+                }
                 None if n == node::MASTER => self.watchdog.event(BaseFault::OtherMaster, now_s),
                 None => self.counters.unexpected_frames += 1,
             },

@@ -26,9 +26,24 @@
 //!
 //! **Absurd increments.** An increment that would need a wheel faster than
 //! [`OdometryConfig::max_speed_mps`] over the time since the previous frame
-//! (at least one encoder period) is a fault: a corrupted frame, a reset
-//! module or counters that jumped. It is not integrated, the new counts
-//! become the reference, and the caller is told ([`EncoderJump`]).
+//! is a fault: a corrupted frame, a reset module or counters that jumped.
+//! It is not integrated, the new counts become the reference, and the
+//! caller is told ([`EncoderJump`]). That time is taken as at least one
+//! encoder period (frames read in one drain share a read time) and at most
+//! [`JUMP_SPAN_PERIODS`]: the drive sends every period and skips the ones
+//! it missed, so a longer gap is lost frames or a silent drive, not more
+//! time in which the wheels could honestly have travelled. Judged over the
+//! whole gap, a drive that browned out after 3 m, was silent for 1 s and
+//! came back counting from 0 passed as 3 m of motion backwards (5 m/s ×
+//! 1 s allows 5 m).
+//!
+//! **Re-baselining.** [`Odometry::rebaseline`] forgets the last counts, so
+//! the next frame only sets the reference: the caller does it when the
+//! drive module boots (its counters restarted) and on the first frame
+//! after the drive was silent (whatever the wheels did meanwhile is not to
+//! be trusted to one increment; the pose loses it, at most the braking
+//! distance of a base that a silence fault stops). [`Odometry::gyro_restarted`]
+//! does the same for the gyro's sequence when the IMU boots.
 
 use nalgebra::Isometry2;
 use serde::Deserialize;
@@ -155,6 +170,7 @@ pub struct Odometry {
     gyro: GyroState,
     gyro_turns: u64,
     encoder_turns: u64,
+    rebaselines: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -178,6 +194,12 @@ struct GyroState {
 /// More lost GYRO samples than this in a row and the gap is not filled in.
 const MAX_GYRO_GAP: u8 = 5;
 
+/// An encoder increment is judged over at most this many encoder periods
+/// (see the module's doc): 3 periods at 5 m/s is 15 cm, more than a 1.5 m/s
+/// base covers in the 5 periods the drive may be silent before the backend
+/// re-baselines instead.
+pub const JUMP_SPAN_PERIODS: f64 = 3.0;
+
 impl Odometry {
     /// Odometry at `start`, with no encoder reading yet (the first frame
     /// only sets the reference counts).
@@ -190,6 +212,7 @@ impl Odometry {
             gyro: GyroState::default(),
             gyro_turns: 0,
             encoder_turns: 0,
+            rebaselines: 0,
         })
     }
 
@@ -208,6 +231,28 @@ impl Odometry {
         (self.gyro_turns, self.encoder_turns)
     }
 
+    /// Times [`Odometry::rebaseline`] forgot counts it had.
+    pub fn rebaselines(&self) -> u64 {
+        self.rebaselines
+    }
+
+    /// Forgets the last encoder counts: the next ENCODERS frame only sets
+    /// the reference and moves nothing. For a drive that booted (its
+    /// counters restarted from 0) or came back from a silence.
+    pub fn rebaseline(&mut self) {
+        if self.last.take().is_some() {
+            self.rebaselines += 1;
+        }
+    }
+
+    /// The IMU booted: its GYRO seq restarted, so the next sample starts a
+    /// new sequence (a gap across the reset is neither filled in nor
+    /// trusted), and the next increment's turn is the encoders'.
+    pub fn gyro_restarted(&mut self) {
+        self.gyro.last_seq = None;
+        self.gyro.partial = true;
+    }
+
     /// An ENCODERS frame read at `now_s`: integrates the increment since
     /// the previous one, or refuses it as absurd.
     pub fn encoders(&mut self, right: i32, left: i32, now_s: f64) -> Result<(), EncoderJump> {
@@ -223,7 +268,9 @@ impl Odometry {
         let ticks = |now: i32, then: i32| f64::from(now.wrapping_sub(then));
         let right_m = ticks(right, last.right) / self.config.ticks_per_m;
         let left_m = ticks(left, last.left) / self.config.ticks_per_m;
-        let span_s = (now_s - last.read_s).max(self.config.encoder_period_s);
+        let period = self.config.encoder_period_s;
+        // `max` first: a NaN gap is judged over one period.
+        let span_s = (now_s - last.read_s).max(period).min(JUMP_SPAN_PERIODS * period);
         let limit_m = self.config.max_speed_mps * span_s;
         let gyro_turn = self.take_gyro_turn(now_s);
         if right_m.abs() > limit_m || left_m.abs() > limit_m {
@@ -469,10 +516,94 @@ mod tests {
         // The new counts are the reference: the next 1 cm integrates.
         o.encoders(61_100, 1_100, 0.02).unwrap();
         assert!((xyt(&o).0 - 0.01).abs() < 1e-12);
-        // 4 cm in 10 ms is 4 m/s: allowed. After a 1 s silence, 1 m is too.
+        // 4 cm in 10 ms is 4 m/s: allowed.
         o.encoders(61_500, 1_500, 0.03).unwrap();
-        o.encoders(71_500, 11_500, 1.03).unwrap();
-        assert!((xyt(&o).0 - 1.05).abs() < 1e-12, "{}", xyt(&o).0);
+        assert!((xyt(&o).0 - 0.05).abs() < 1e-12, "{}", xyt(&o).0);
+        // 12 cm in 20 ms is 6 m/s; judged over the two periods: refused.
+        let e = o.encoders(62_700, 2_700, 0.05).unwrap_err();
+        assert!((e.limit_m - 0.10).abs() < 1e-12, "{e:?}");
+        // 12 cm over 30 ms is 4 m/s: allowed.
+        o.encoders(63_900, 3_900, 0.08).unwrap();
+        assert!((xyt(&o).0 - 0.17).abs() < 1e-12, "{}", xyt(&o).0);
+    }
+
+    /// Review finding: the jump limit grew with the silence before a frame
+    /// (5 m/s × the gap), so a drive that browned out after 3 m, was silent
+    /// for 1 s and came back counting from 0 was integrated as 3 m of
+    /// motion backwards. The gap counts for at most three encoder periods.
+    #[test]
+    fn a_long_silence_does_not_widen_the_jump_limit() {
+        let mut o = odometry(HeadingSource::Encoders);
+        o.encoders(0, 0, 0.0).unwrap();
+        // 3 m at 1 m/s: 100 ticks (1 cm) every 10 ms for 3 s.
+        drive(&mut o, (0, 0), (100, 100), 300, 0.0);
+        assert!((xyt(&o).0 - 3.0).abs() < 1e-9, "{}", xyt(&o).0);
+        // Silent for 1 s, back at 0: −3 m against 5 m/s × 30 ms = 0.15 m.
+        let e = o.encoders(0, 0, 4.0).unwrap_err();
+        assert!(
+            (e.right_m + 3.0).abs() < 1e-12 && (e.limit_m - 0.15).abs() < 1e-12,
+            "{e:?}"
+        );
+        assert!((xyt(&o).0 - 3.0).abs() < 1e-9, "{}", xyt(&o).0);
+        // The counts from 0 are the reference now: 1 cm more is 3.01 m.
+        o.encoders(100, 100, 4.01).unwrap();
+        assert!((xyt(&o).0 - 3.01).abs() < 1e-9, "{}", xyt(&o).0);
+        // 16 cm after a 1 s silence: refused (0.15 m), where the whole gap
+        // would have allowed 5 m.
+        assert!(o.encoders(1_700, 1_700, 5.01).is_err());
+        assert!((xyt(&o).0 - 3.01).abs() < 1e-9, "{}", xyt(&o).0);
+    }
+
+    #[test]
+    fn a_rebaseline_makes_the_next_frame_the_reference() {
+        let mut o = odometry(HeadingSource::Encoders);
+        // Nothing to forget yet.
+        o.rebaseline();
+        assert_eq!(o.rebaselines(), 0);
+        o.encoders(0, 0, 0.0).unwrap();
+        drive(&mut o, (0, 0), (100, 100), 300, 0.0);
+        // The drive booted: its counters restart from 0, and the next
+        // frame (even 10 ms later, which would be an absurd −3 m) moves
+        // nothing, and is no fault.
+        o.rebaseline();
+        assert_eq!(o.rebaselines(), 1);
+        o.encoders(0, 0, 3.01).unwrap();
+        assert!((xyt(&o).0 - 3.0).abs() < 1e-9, "{}", xyt(&o).0);
+        // Then it counts from there: 2 cm forward and a 0.04 rad turn
+        // (right +2 cm, left 0: Δs = 1 cm, Δθ = 0.02 m / 0.5 m).
+        o.encoders(200, 0, 3.02).unwrap();
+        let (x, y, t) = xyt(&o);
+        assert!((t - 0.04).abs() < 1e-12, "{t}");
+        assert!((x - 3.0 - 0.25 * 0.04f64.sin()).abs() < 1e-9, "{x}");
+        assert!((y - 0.25 * (1.0 - 0.04f64.cos())).abs() < 1e-9, "{y}");
+    }
+
+    #[test]
+    fn a_gyro_restart_starts_a_new_sequence() {
+        let mut o = odometry(HeadingSource::Gyro);
+        o.encoders(0, 0, 0.0).unwrap();
+        o.gyro(1.0, 250, 0.001);
+        o.encoders(100, 100, 0.01).unwrap();
+        o.gyro(1.0, 251, 0.011);
+        o.encoders(200, 200, 0.02).unwrap();
+        // One increment from the gyro (0.01 rad), the first the encoders'.
+        assert_eq!(o.turn_sources(), (1, 1));
+        // Without the restart, seq 0 after 251 reads as four lost samples
+        // and is filled in: 0.05 rad for one 10 ms increment.
+        let mut filled = o.clone();
+        filled.gyro(1.0, 0, 0.021);
+        filled.encoders(300, 300, 0.03).unwrap();
+        assert!((xyt(&filled).2 - 0.06).abs() < 1e-12, "{}", xyt(&filled).2);
+        // The IMU booted: seq 0 starts a sequence, this increment's turn is
+        // the encoders' (none), the next the gyro's again.
+        o.gyro_restarted();
+        o.gyro(1.0, 0, 0.021);
+        o.encoders(300, 300, 0.03).unwrap();
+        assert!((xyt(&o).2 - 0.01).abs() < 1e-12, "{}", xyt(&o).2);
+        o.gyro(1.0, 1, 0.031);
+        o.encoders(400, 400, 0.04).unwrap();
+        assert!((xyt(&o).2 - 0.02).abs() < 1e-12, "{}", xyt(&o).2);
+        assert_eq!(o.turn_sources(), (2, 2));
     }
 
     #[test]

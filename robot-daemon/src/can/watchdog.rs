@@ -123,7 +123,18 @@ impl BusWatchdog {
     pub fn heard(&mut self, module: BaseModule, now_s: f64) {
         self.started_s.get_or_insert(now_s);
         self.event_no += 1;
-        self.heard[index(module)] = Some((now_s, self.event_no));
+        let i = index(module);
+        self.heard[i] = Some((now_s, self.event_no));
+        self.silent[i] = false;
+    }
+
+    /// Whether `module` was silent at the last [`BusWatchdog::faults`] and
+    /// has not been heard since: the next frame from it is its first after
+    /// a silence. Judged by `faults` (after each drain), not by the gap
+    /// between read times, so frames that merely waited in the queue
+    /// through a late servo period do not count as a silence.
+    pub fn is_silent(&self, module: BaseModule) -> bool {
+        self.silent[index(module)]
     }
 
     /// `module` reports whether it is well (its status or heartbeat).
