@@ -268,6 +268,10 @@ struct DriveTamper {
     drop_encoders: bool,
     /// DRIVE_STATUS frames are not sent.
     drop_status: bool,
+    /// ENCODERS frames are sent one byte short (malformed).
+    garble_encoders: bool,
+    /// GYRO frames are not sent (the IMU's, tampered here all the same).
+    drop_gyro: bool,
     /// Subtracted from every count sent: a drive that reset counts from 0.
     offset: (i32, i32),
     /// The counts the base last produced (before the offset).
@@ -296,6 +300,10 @@ impl CanBus for TamperedPort {
                 if t.drop_encoders {
                     return Ok(());
                 }
+                if t.garble_encoders {
+                    let short = RawFrame::new(ids::ENCODERS, &frame.data()[..7]).expect("7 bytes fit a frame");
+                    return self.inner.send(&short);
+                }
                 let shifted = CanMessage::Encoders {
                     right: right.wrapping_sub(t.offset.0),
                     left: left.wrapping_sub(t.offset.1),
@@ -303,6 +311,7 @@ impl CanBus for TamperedPort {
                 self.inner.send(&shifted.encode())
             }
             Ok(CanMessage::DriveStatus { .. }) if t.drop_status => Ok(()),
+            Ok(CanMessage::Gyro { .. }) if t.drop_gyro => Ok(()),
             _ => self.inner.send(frame),
         }
     }
@@ -764,6 +773,59 @@ fn the_first_counts_after_a_drive_silence_are_not_integrated() {
     assert_eq!(rig.sim.wheel_speeds(), (0.0, 0.0));
     let (dp, dh) = rig.odometry_error();
     assert!(dp < 0.04 && dh < 1e-3, "odometry off by {dp:.4} m, {dh:.5} rad");
+}
+
+/// Review finding: DRIVE_STATUS (10 Hz) kept the drive alive against a
+/// 50 ms silence limit, so with ENCODERS gone the fault toggled every
+/// 100 ms (and the odometry froze). The drive is judged by its encoders
+/// alone, and a malformed frame is never heard.
+#[test]
+fn a_drive_that_sends_only_its_status_stays_silent() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Gyro);
+    rig.cruise();
+    let from = rig.now();
+    tamper(&t).drop_encoders = true;
+    let only_status = rig.run(1.0, Some(([0.6, 0.0], true)));
+    {
+        let mut t = tamper(&t);
+        t.drop_encoders = false;
+        t.garble_encoders = true;
+    }
+    let decode_errors = rig.backend.counters().decode_errors;
+    let garbled = rig.run(1.0, Some(([0.6, 0.0], true)));
+    let onset = from + DRIVE_LIMIT_S + 0.011;
+    for s in only_status.iter().chain(&garbled).filter(|s| s.t >= onset) {
+        assert_eq!(s.fault, Some(BaseFault::Silent(BaseModule::Drive)), "at {:.3} s", s.t);
+        assert_eq!(s.stop, Some(StopReason::BaseFault), "at {:.3} s", s.t);
+    }
+    assert!(
+        only_status
+            .iter()
+            .chain(&garbled)
+            .filter(|s| s.t >= onset + 0.1)
+            .all(Sample::wheels_still)
+    );
+    assert_eq!(rig.backend.counters().watchdog.silences[0], 1);
+    // The status frames still arrived and were read.
+    assert_eq!(rig.backend.drive_state(), Some(DriveState::Stopped));
+    // A hundred malformed ENCODERS a second: each counted, none heard.
+    let garbage = rig.backend.counters().decode_errors - decode_errors;
+    assert!((95..=105).contains(&garbage), "{garbage} decode errors in 1 s");
+}
+
+/// As for the drive: the IMU's COMPASS (10 Hz) does not keep it alive
+/// against its 50 ms limit once the GYRO has stopped.
+#[test]
+fn an_imu_that_sends_only_its_compass_stays_silent() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Gyro);
+    rig.cruise();
+    let from = rig.now();
+    tamper(&t).drop_gyro = true;
+    let samples = rig.run(1.0, Some(([0.6, 0.0], true)));
+    for s in samples.iter().filter(|s| s.t >= from + 0.05 + 0.011) {
+        assert_eq!(s.fault, Some(BaseFault::Silent(BaseModule::Imu)), "at {:.3} s", s.t);
+    }
+    assert_eq!(rig.backend.counters().watchdog.silences[2], 1);
 }
 
 #[test]

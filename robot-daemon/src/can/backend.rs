@@ -245,7 +245,9 @@ impl CanBackend {
                 }
             }
             CanMessage::DriveStatus { state, faults, .. } => {
-                self.watchdog.heard(Drive, now_s);
+                // Not a sign of life: the drive is judged by its ENCODERS
+                // alone (see the watchdog), as a 10 Hz status would keep a
+                // drive whose encoders stopped alive half the time.
                 if state == DriveState::WatchdogStopped && self.drive_state != Some(state) {
                     self.counters.drive_watchdog_stops += 1;
                     tracing::warn!(
@@ -260,17 +262,19 @@ impl CanBackend {
                 self.odometry.gyro(yaw_rate_rps, seq, now_s);
             }
             CanMessage::Compass { heading_rad, valid } => {
-                self.watchdog.heard(Imu, now_s);
+                // 10 Hz against the IMU's 50 ms limit: the GYRO alone says
+                // whether it is alive, as ENCODERS do for the drive.
                 self.odometry.compass(heading_rad, valid);
             }
-            CanMessage::SonarBank { bank, ranges_mm } => {
-                self.watchdog.heard(Sonar, now_s);
-                if let Err(e) = self.scans.bank(bank, ranges_mm) {
-                    // The codec refuses such banks; counted all the same.
+            CanMessage::SonarBank { bank, ranges_mm } => match self.scans.bank(bank, ranges_mm) {
+                Ok(()) => self.watchdog.heard(Sonar, now_s),
+                Err(e) => {
+                    // The codec refuses such banks; counted all the same,
+                    // and, like any refused frame, not a sign of life.
                     self.counters.decode_errors += 1;
                     tracing::warn!(error = %e, "sonar bank refused");
                 }
-            }
+            },
             CanMessage::SonarScanDone { seq } => {
                 self.watchdog.heard(Sonar, now_s);
                 match self.scans.done(seq, now_s) {

@@ -4,12 +4,16 @@
 //!
 //! **Silence.** Each module is judged by its own data frames (a heartbeat
 //! alone does not keep a module alive: firmware whose sensor loop hangs may
-//! still send it): the drive by ENCODERS and DRIVE_STATUS, the IMU by GYRO
-//! and COMPASS, the sonar by SONAR_BANK and SONAR_SCAN_DONE, the bumpers by
-//! BUMPERS. A module is silent once its newest frame is older than its
-//! limit ([`ModuleLimits`]); one never heard, once the limit has passed
-//! since the watchdog was first asked. Silence clears when the module is
-//! heard again.
+//! still send it): the drive by ENCODERS only (its 10 Hz DRIVE_STATUS
+//! cannot vouch for a 50 ms limit: with the encoders gone it would clear
+//! the fault every 100 ms, and the odometry would be frozen meanwhile), the
+//! IMU by GYRO only (its COMPASS is 10 Hz too), the sonar by SONAR_BANK and
+//! SONAR_SCAN_DONE,
+//! the bumpers by BUMPERS. Only frames that decode count: a module sending
+//! nothing but malformed frames is silent. A module is silent once its
+//! newest frame is older than its limit ([`ModuleLimits`]); one never
+//! heard, once the limit has passed since the watchdog was first asked.
+//! Silence clears when the module is heard again.
 //!
 //! **Events.** A bus error (bus-off, error-passive or warning, no ack,
 //! overflow, a failed send, a closed interface), an impossible encoder jump
