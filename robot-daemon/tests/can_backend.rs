@@ -210,6 +210,16 @@ impl Rig {
         samples
     }
 
+    /// `seconds` in which the robot's computer does nothing (a stall): the
+    /// base runs on, nobody reads the bus or sends to it.
+    fn stall(&mut self, seconds: f64) {
+        let end = self.ms + (seconds * 1000.0).round() as u64;
+        while self.ms < end {
+            self.sim.step(self.now());
+            self.ms += BASE_STEP_MS;
+        }
+    }
+
     /// `seconds` driving the backend directly with fixed wheel speeds, no
     /// supervisor.
     fn wheels(&mut self, seconds: f64, v_right: f64, v_left: f64) {
@@ -638,6 +648,50 @@ fn a_drive_in_fault_stops_the_robot_until_it_reports_well() {
     assert!(healed.iter().all(Sample::wheels_still));
     // Boot-up (the heartbeat before operational), then the over-current.
     assert_eq!(rig.backend.counters().watchdog.module_faults[0], 2);
+}
+
+/// Review finding: a drive that stopped itself (its own 100 ms command
+/// watchdog, here after the robot's computer stalled) got cruise speed
+/// back on its braked wheels with the very next DRIVE_CMD: the backend
+/// only logged it. It is now a base fault like the others: DRIVE_STOP
+/// until the supervisor's command is at rest, and the deadman released
+/// once after it clears.
+#[test]
+fn a_drive_that_stopped_itself_does_not_get_its_speed_back_at_once() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    rig.cruise();
+    rig.stall(0.15);
+    assert_eq!(
+        (rig.sim.drive_state(), rig.sim.wheel_speeds()),
+        (DriveState::WatchdogStopped, (0.0, 0.0))
+    );
+    let at = rig.now();
+    let after = rig.run(1.0, Some(([0.6, 0.0], true)));
+    assert_eq!(after[0].fault, Some(BaseFault::DriveSelfStopped));
+    assert_eq!(after[0].stop, Some(StopReason::BaseFault));
+    assert!(after[0].status.has(Status::BASE_FAULT));
+    for s in &after {
+        assert!(s.wheels_still(), "the wheels turned at {:.3} s: {s:?}", s.t);
+    }
+    // Held as an event, then the deadman: the stick still held.
+    let clear = after
+        .iter()
+        .find(|s| s.fault.is_none())
+        .expect("the fault never cleared");
+    assert!(
+        clear.t - at >= 0.5 && clear.t - at <= 0.5 + 0.011,
+        "cleared after {:.3} s",
+        clear.t - at
+    );
+    let end = after.last().expect("a second of samples");
+    assert_eq!(end.stop, Some(StopReason::Deadman));
+    assert_eq!(rig.backend.counters().drive_watchdog_stops, 1);
+
+    // Released once, held again: it drives.
+    rig.run(0.2, Some(([0.6, 0.0], false)));
+    let again = rig.run(1.0, Some(([0.6, 0.0], true)));
+    let end = again.last().expect("a second of samples");
+    assert!(end.stop.is_none() && end.wheels.0 > 0.2, "{end:?}");
 }
 
 #[test]

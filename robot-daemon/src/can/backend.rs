@@ -13,6 +13,16 @@
 //! drives, braked by DRIVE_STOP, never jump to a speed that a brake ramp
 //! still carries. The supervisor in turn needs the deadman released once
 //! before it asks for motion again. `halt` sends DRIVE_STOP.
+//!
+//! A drive that reports it stopped itself (its own command watchdog:
+//! DRIVE_CMD frames did not reach it for 100 ms) is such a fault too,
+//! [`BaseFault::DriveSelfStopped`], held as a bus error is: otherwise the
+//! next DRIVE_CMD would put the speed it had before the stall straight back
+//! on braked wheels. A drive that reports "stopped" (DRIVE_STOP latched)
+//! without our asking needs no rule of its own: another node's DRIVE_STOP
+//! is [`BaseFault::OtherMaster`], and a drive leaving its fault state
+//! latches "stopped" after a [`BaseFault::ModuleFault`] that already
+//! started the rule above.
 
 use nalgebra::Isometry2;
 use teleop_protocol::can::{BusError, BusEvent, CanBus, CanMessage, DriveState, NmtState, RawFrame, node};
@@ -248,11 +258,18 @@ impl CanBackend {
                 // Not a sign of life: the drive is judged by its ENCODERS
                 // alone (see the watchdog), as a 10 Hz status would keep a
                 // drive whose encoders stopped alive half the time.
-                if state == DriveState::WatchdogStopped && self.drive_state != Some(state) {
-                    self.counters.drive_watchdog_stops += 1;
-                    tracing::warn!(
-                        "the drive stopped by its own command watchdog: DRIVE_CMD frames are not reaching it"
-                    );
+                if state == DriveState::WatchdogStopped {
+                    // Its wheels are braked and the next enabled DRIVE_CMD
+                    // would put the old speed back on them at once: a fault,
+                    // so DRIVE_STOP goes out until the supervisor's command
+                    // is at rest, and the operator restarts on purpose.
+                    self.watchdog.event(BaseFault::DriveSelfStopped, now_s);
+                    if self.drive_state != Some(state) {
+                        self.counters.drive_watchdog_stops += 1;
+                        tracing::warn!(
+                            "the drive stopped by its own command watchdog: DRIVE_CMD frames are not reaching it"
+                        );
+                    }
                 }
                 self.drive_state = Some(state);
                 self.set_status_fault(Drive, state == DriveState::Fault || faults != 0);

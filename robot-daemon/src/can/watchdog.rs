@@ -16,8 +16,9 @@
 //! Silence clears when the module is heard again.
 //!
 //! **Events.** A bus error (bus-off, error-passive or warning, no ack,
-//! overflow, a failed send, a closed interface), an impossible encoder jump
-//! and drive commands from another node are events, not states: each is a
+//! overflow, a failed send, a closed interface), an impossible encoder
+//! jump, drive commands from another node and a drive that stopped by its
+//! own command watchdog are events, not states: each is a
 //! fault from when it happens until both [`ModuleLimits::error_hold_s`] has
 //! passed *and* every module has been heard since. So a bus-off holds the
 //! robot until the bus carries every module's traffic again, and a bus that
@@ -164,6 +165,9 @@ impl BusWatchdog {
             }
             BaseFault::EncoderJump => self.counts.encoder_jumps += 1,
             BaseFault::OtherMaster => self.counts.other_master += 1,
+            // Raised by every status frame that reports it; the backend
+            // counts the stops themselves (`drive_watchdog_stops`).
+            BaseFault::DriveSelfStopped => {}
             BaseFault::Silent(_) | BaseFault::ModuleFault(_) => return,
         }
         self.event_no += 1;

@@ -100,6 +100,11 @@ pub enum BaseFault {
     EncoderJump,
     /// Another node sends drive commands: two masters on one bus.
     OtherMaster,
+    /// The drive stopped itself: its own command watchdog found no
+    /// DRIVE_CMD for 100 ms (the robot's computer stalled, say). A fault so
+    /// that its braked wheels do not get the old speed back with the next
+    /// command, and the operator restarts on purpose.
+    DriveSelfStopped,
 }
 
 impl fmt::Display for BaseFault {
@@ -110,6 +115,7 @@ impl fmt::Display for BaseFault {
             BaseFault::Bus(b) => write!(f, "CAN bus: {b}"),
             BaseFault::EncoderJump => f.write_str("impossible encoder jump"),
             BaseFault::OtherMaster => f.write_str("another node commands the drives"),
+            BaseFault::DriveSelfStopped => f.write_str("the drive stopped by its own command watchdog"),
         }
     }
 }
