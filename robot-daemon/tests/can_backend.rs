@@ -694,32 +694,99 @@ fn a_drive_that_stopped_itself_does_not_get_its_speed_back_at_once() {
     assert!(end.stop.is_none() && end.wheels.0 > 0.2, "{end:?}");
 }
 
+/// Malformed frames of every kind a module or an intruder could send, as
+/// the frame map's "frames a receiver must reject" and a few more.
+fn garbage_frames() -> Vec<RawFrame> {
+    let raw = |id, data: &[u8]| RawFrame::new(id, data).expect("a valid raw frame");
+    vec![
+        // ENCODERS one byte short: a decoder that read it anyway would
+        // move the odometry.
+        raw(ids::ENCODERS, &[0x20, 0x4E, 0, 0, 0x20, 0x4E, 0]),
+        // A DRIVE_CMD at full speed with an undefined flag bit: the drive
+        // must not run it, the master must not take it for another master.
+        raw(ids::DRIVE_CMD, &[0xFF, 0x7F, 0xFF, 0x7F, 0, 0x03]),
+        // DRIVE_STATUS state 5 does not exist; a reserved byte set.
+        raw(ids::DRIVE_STATUS, &[5, 0, 0, 0]),
+        raw(ids::DRIVE_STATUS, &[1, 0, 7, 9]),
+        // GYRO with its reserved byte set (and a large rate).
+        raw(ids::GYRO, &[0x10, 0x27, 0, 9]),
+        // A sonar bank one byte short, all at 300 mm.
+        raw(ids::SONAR_BANK_0, &[0x2C, 0x01, 0x2C, 0x01, 0x2C, 0x01, 0x2C]),
+        // A heartbeat in an NMT state that does not exist; an unknown id.
+        raw(0x702, &[0x01]),
+        raw(0x123, &[1, 2, 3]),
+    ]
+}
+
+/// Review finding: this test ran with the deadman released, so "nothing
+/// moves" held whatever the garbage did. Now two identical rigs are armed
+/// (released, then held) and drive the same stick; one also gets a burst
+/// of malformed frames every servo period. Garbage could move the
+/// odometry, stop the robot (a fault), alter a scan or drive the wheels
+/// (a command the drive takes): any of it would make the two runs differ.
 #[test]
 fn garbage_frames_are_counted_and_do_not_move_the_robot() {
-    let mut rig = Rig::new(HeadingSource::Gyro);
-    let mut intruder = rig.bus.attach("intruder");
-    // At rest with the deadman released.
-    rig.run(0.5, Some(([0.0, 0.0], false)));
-    let start = rig.sim.truth();
-    let odometry = rig.backend.sense(rig.now()).odometry;
-    let sent_garbage = [
-        RawFrame::new(ids::ENCODERS, &[0; 7]).expect("a valid raw frame"),
-        RawFrame::new(0x123, &[1, 2, 3]).expect("a valid raw frame"),
-        RawFrame::new(ids::GYRO, &[0, 0, 0, 9]).expect("a valid raw frame"),
-    ];
-    for f in &sent_garbage {
-        intruder.send(f).expect("the in-process bus takes every frame");
-    }
-    let samples = rig.run(0.5, Some(([0.6, 0.0], false)));
-    let c = rig.backend.counters();
-    assert_eq!(c.decode_errors, 3, "{c:?}");
+    let garbage = garbage_frames();
+    let run = |with_garbage: bool| {
+        let mut rig = Rig::new(HeadingSource::Gyro);
+        let mut intruder = rig.bus.attach("intruder");
+        rig.run(0.3, Some(([0.0, 0.0], false)));
+        let mut samples = Vec::new();
+        for _ in 0..150 {
+            if with_garbage {
+                for f in &garbage {
+                    intruder.send(f).expect("the in-process bus takes every frame");
+                }
+            }
+            samples.extend(rig.run(0.01, Some(([0.6, 0.0], true))));
+            while intruder.try_recv().is_some() {}
+        }
+        (rig, samples)
+    };
+    let (mut clean, clean_samples) = run(false);
+    let (mut dirty, dirty_samples) = run(true);
+
+    // The stick moved the robot: "nothing else moved it" means something.
+    let end = dirty_samples.last().expect("1.5 s of samples");
+    assert!(end.stop.is_none() && end.wheels.0 > 0.3, "not driving: {end:?}");
+    assert!(moved(&hall().start_pose(), &end.truth) > 0.3);
+    // Every garbage frame counted by the master, none acted on.
+    let c = dirty.backend.counters();
+    assert_eq!(c.decode_errors, 150 * garbage.len() as u64, "{c:?}");
+    assert_eq!(clean.backend.counters().decode_errors, 0);
+    assert_eq!(c.watchdog.other_master, 0, "{c:?}");
     assert!(
-        samples.iter().all(|s| s.fault.is_none()),
+        dirty_samples.iter().all(|s| s.fault.is_none()),
         "a decode error is not a fault"
     );
-    assert!(samples.iter().all(Sample::wheels_still));
-    assert!(moved(&start, &rig.sim.truth()) < 1e-12);
-    assert!(moved(&odometry, &rig.backend.sense(rig.now()).odometry) < 1e-12);
+    // The drive refused the malformed commands as well.
+    assert_eq!(dirty.sim.counters().drive_commands, clean.sim.counters().drive_commands);
+    assert!(dirty.sim.counters().decode_errors >= 150 * garbage.len() as u64);
+    // And the runs are the same, period for period, to the last bit.
+    assert_eq!(clean_samples.len(), dirty_samples.len());
+    for (a, b) in clean_samples.iter().zip(&dirty_samples) {
+        assert_eq!(
+            (a.stop, a.command, a.wheels, a.truth, a.drive),
+            (b.stop, b.command, b.wheels, b.truth, b.drive),
+            "at {:.3} s",
+            a.t
+        );
+    }
+    let t = clean.now();
+    let (a, b) = (clean.backend.sense(t), dirty.backend.sense(t));
+    assert_eq!(a.odometry, b.odometry);
+    assert_eq!(a.scan, b.scan);
+}
+
+/// Well-formed frames that no genuine module sends: an encoder count 100 m
+/// away and drive commands from another node. At rest, so that any change
+/// of the odometry could only come from the forged frame.
+#[test]
+fn forged_frames_are_faults_not_motion() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    let mut intruder = rig.bus.attach("intruder");
+    rig.run(0.5, Some(([0.0, 0.0], false)));
+    let odometry = rig.backend.sense(rig.now()).odometry;
 
     // A well-formed ENCODERS frame 100 m away is refused as a jump: a
     // fault, not motion.
