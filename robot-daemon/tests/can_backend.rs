@@ -12,6 +12,7 @@
 //! network namespace where the kernel has the module; skipped otherwise).
 
 use std::process::Command as Process;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::Isometry2;
@@ -209,6 +210,16 @@ impl Rig {
         samples
     }
 
+    /// `seconds` in which the robot's computer does nothing (a stall): the
+    /// base runs on, nobody reads the bus or sends to it.
+    fn stall(&mut self, seconds: f64) {
+        let end = self.ms + (seconds * 1000.0).round() as u64;
+        while self.ms < end {
+            self.sim.step(self.now());
+            self.ms += BASE_STEP_MS;
+        }
+    }
+
     /// `seconds` driving the backend directly with fixed wheel speeds, no
     /// supervisor.
     fn wheels(&mut self, seconds: f64, v_right: f64, v_left: f64) {
@@ -256,6 +267,90 @@ impl Rig {
         );
         last
     }
+}
+
+/// What the test does to the drive module's frames on their way out of
+/// the simulated base: the simulator has no way to reset or half-silence
+/// its drive, so the test does it on the wire.
+#[derive(Debug, Default)]
+struct DriveTamper {
+    /// ENCODERS frames are not sent.
+    drop_encoders: bool,
+    /// DRIVE_STATUS frames are not sent.
+    drop_status: bool,
+    /// ENCODERS frames are sent one byte short (malformed).
+    garble_encoders: bool,
+    /// GYRO frames are not sent (the IMU's, tampered here all the same).
+    drop_gyro: bool,
+    /// Subtracted from every count sent: a drive that reset counts from 0.
+    offset: (i32, i32),
+    /// The counts the base last produced (before the offset).
+    last: (i32, i32),
+}
+
+impl DriveTamper {
+    /// From now on the counts restart from 0, as after a reset.
+    fn restart_counts(&mut self) {
+        self.offset = self.last;
+    }
+}
+
+/// The base's port, through a [`DriveTamper`].
+struct TamperedPort {
+    inner: Box<dyn CanBus>,
+    tamper: Arc<Mutex<DriveTamper>>,
+}
+
+impl CanBus for TamperedPort {
+    fn send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
+        let mut t = self.tamper.lock().expect("no test thread panicked holding the tamper");
+        match CanMessage::decode(frame) {
+            Ok(CanMessage::Encoders { right, left }) => {
+                t.last = (right, left);
+                if t.drop_encoders {
+                    return Ok(());
+                }
+                if t.garble_encoders {
+                    let short = RawFrame::new(ids::ENCODERS, &frame.data()[..7]).expect("7 bytes fit a frame");
+                    return self.inner.send(&short);
+                }
+                let shifted = CanMessage::Encoders {
+                    right: right.wrapping_sub(t.offset.0),
+                    left: left.wrapping_sub(t.offset.1),
+                };
+                self.inner.send(&shifted.encode())
+            }
+            Ok(CanMessage::DriveStatus { .. }) if t.drop_status => Ok(()),
+            Ok(CanMessage::Gyro { .. }) if t.drop_gyro => Ok(()),
+            _ => self.inner.send(frame),
+        }
+    }
+
+    fn try_recv(&mut self) -> Option<can::BusEvent> {
+        self.inner.try_recv()
+    }
+
+    fn describe(&self) -> String {
+        format!("tampered {}", self.inner.describe())
+    }
+}
+
+impl Rig {
+    /// A rig whose drive module's frames pass through the returned tamper.
+    fn tampered(heading: HeadingSource) -> (Rig, Arc<Mutex<DriveTamper>>) {
+        let bus = InProcessBus::new();
+        let tamper = Arc::new(Mutex::new(DriveTamper::default()));
+        let base = TamperedPort {
+            inner: Box::new(bus.attach("base")),
+            tamper: Arc::clone(&tamper),
+        };
+        let master = bus.attach("master");
+        (Rig::on(bus, Box::new(master), Box::new(base), heading), tamper)
+    }
+}
+
+fn tamper(t: &Arc<Mutex<DriveTamper>>) -> std::sync::MutexGuard<'_, DriveTamper> {
+    t.lock().expect("no test thread panicked holding the tamper")
 }
 
 /// The distance between two poses (m).
@@ -555,32 +650,143 @@ fn a_drive_in_fault_stops_the_robot_until_it_reports_well() {
     assert_eq!(rig.backend.counters().watchdog.module_faults[0], 2);
 }
 
+/// Review finding: a drive that stopped itself (its own 100 ms command
+/// watchdog, here after the robot's computer stalled) got cruise speed
+/// back on its braked wheels with the very next DRIVE_CMD: the backend
+/// only logged it. It is now a base fault like the others: DRIVE_STOP
+/// until the supervisor's command is at rest, and the deadman released
+/// once after it clears.
+#[test]
+fn a_drive_that_stopped_itself_does_not_get_its_speed_back_at_once() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    rig.cruise();
+    rig.stall(0.15);
+    assert_eq!(
+        (rig.sim.drive_state(), rig.sim.wheel_speeds()),
+        (DriveState::WatchdogStopped, (0.0, 0.0))
+    );
+    let at = rig.now();
+    let after = rig.run(1.0, Some(([0.6, 0.0], true)));
+    assert_eq!(after[0].fault, Some(BaseFault::DriveSelfStopped));
+    assert_eq!(after[0].stop, Some(StopReason::BaseFault));
+    assert!(after[0].status.has(Status::BASE_FAULT));
+    for s in &after {
+        assert!(s.wheels_still(), "the wheels turned at {:.3} s: {s:?}", s.t);
+    }
+    // Held as an event, then the deadman: the stick still held.
+    let clear = after
+        .iter()
+        .find(|s| s.fault.is_none())
+        .expect("the fault never cleared");
+    assert!(
+        clear.t - at >= 0.5 && clear.t - at <= 0.5 + 0.011,
+        "cleared after {:.3} s",
+        clear.t - at
+    );
+    let end = after.last().expect("a second of samples");
+    assert_eq!(end.stop, Some(StopReason::Deadman));
+    assert_eq!(rig.backend.counters().drive_watchdog_stops, 1);
+
+    // Released once, held again: it drives.
+    rig.run(0.2, Some(([0.6, 0.0], false)));
+    let again = rig.run(1.0, Some(([0.6, 0.0], true)));
+    let end = again.last().expect("a second of samples");
+    assert!(end.stop.is_none() && end.wheels.0 > 0.2, "{end:?}");
+}
+
+/// Malformed frames of every kind a module or an intruder could send, as
+/// the frame map's "frames a receiver must reject" and a few more.
+fn garbage_frames() -> Vec<RawFrame> {
+    let raw = |id, data: &[u8]| RawFrame::new(id, data).expect("a valid raw frame");
+    vec![
+        // ENCODERS one byte short: a decoder that read it anyway would
+        // move the odometry.
+        raw(ids::ENCODERS, &[0x20, 0x4E, 0, 0, 0x20, 0x4E, 0]),
+        // A DRIVE_CMD at full speed with an undefined flag bit: the drive
+        // must not run it, the master must not take it for another master.
+        raw(ids::DRIVE_CMD, &[0xFF, 0x7F, 0xFF, 0x7F, 0, 0x03]),
+        // DRIVE_STATUS state 5 does not exist; a reserved byte set.
+        raw(ids::DRIVE_STATUS, &[5, 0, 0, 0]),
+        raw(ids::DRIVE_STATUS, &[1, 0, 7, 9]),
+        // GYRO with its reserved byte set (and a large rate).
+        raw(ids::GYRO, &[0x10, 0x27, 0, 9]),
+        // A sonar bank one byte short, all at 300 mm.
+        raw(ids::SONAR_BANK_0, &[0x2C, 0x01, 0x2C, 0x01, 0x2C, 0x01, 0x2C]),
+        // A heartbeat in an NMT state that does not exist; an unknown id.
+        raw(0x702, &[0x01]),
+        raw(0x123, &[1, 2, 3]),
+    ]
+}
+
+/// Review finding: this test ran with the deadman released, so "nothing
+/// moves" held whatever the garbage did. Now two identical rigs are armed
+/// (released, then held) and drive the same stick; one also gets a burst
+/// of malformed frames every servo period. Garbage could move the
+/// odometry, stop the robot (a fault), alter a scan or drive the wheels
+/// (a command the drive takes): any of it would make the two runs differ.
 #[test]
 fn garbage_frames_are_counted_and_do_not_move_the_robot() {
-    let mut rig = Rig::new(HeadingSource::Gyro);
-    let mut intruder = rig.bus.attach("intruder");
-    // At rest with the deadman released.
-    rig.run(0.5, Some(([0.0, 0.0], false)));
-    let start = rig.sim.truth();
-    let odometry = rig.backend.sense(rig.now()).odometry;
-    let sent_garbage = [
-        RawFrame::new(ids::ENCODERS, &[0; 7]).expect("a valid raw frame"),
-        RawFrame::new(0x123, &[1, 2, 3]).expect("a valid raw frame"),
-        RawFrame::new(ids::GYRO, &[0, 0, 0, 9]).expect("a valid raw frame"),
-    ];
-    for f in &sent_garbage {
-        intruder.send(f).expect("the in-process bus takes every frame");
-    }
-    let samples = rig.run(0.5, Some(([0.6, 0.0], false)));
-    let c = rig.backend.counters();
-    assert_eq!(c.decode_errors, 3, "{c:?}");
+    let garbage = garbage_frames();
+    let run = |with_garbage: bool| {
+        let mut rig = Rig::new(HeadingSource::Gyro);
+        let mut intruder = rig.bus.attach("intruder");
+        rig.run(0.3, Some(([0.0, 0.0], false)));
+        let mut samples = Vec::new();
+        for _ in 0..150 {
+            if with_garbage {
+                for f in &garbage {
+                    intruder.send(f).expect("the in-process bus takes every frame");
+                }
+            }
+            samples.extend(rig.run(0.01, Some(([0.6, 0.0], true))));
+            while intruder.try_recv().is_some() {}
+        }
+        (rig, samples)
+    };
+    let (mut clean, clean_samples) = run(false);
+    let (mut dirty, dirty_samples) = run(true);
+
+    // The stick moved the robot: "nothing else moved it" means something.
+    let end = dirty_samples.last().expect("1.5 s of samples");
+    assert!(end.stop.is_none() && end.wheels.0 > 0.3, "not driving: {end:?}");
+    assert!(moved(&hall().start_pose(), &end.truth) > 0.3);
+    // Every garbage frame counted by the master, none acted on.
+    let c = dirty.backend.counters();
+    assert_eq!(c.decode_errors, 150 * garbage.len() as u64, "{c:?}");
+    assert_eq!(clean.backend.counters().decode_errors, 0);
+    assert_eq!(c.watchdog.other_master, 0, "{c:?}");
     assert!(
-        samples.iter().all(|s| s.fault.is_none()),
+        dirty_samples.iter().all(|s| s.fault.is_none()),
         "a decode error is not a fault"
     );
-    assert!(samples.iter().all(Sample::wheels_still));
-    assert!(moved(&start, &rig.sim.truth()) < 1e-12);
-    assert!(moved(&odometry, &rig.backend.sense(rig.now()).odometry) < 1e-12);
+    // The drive refused the malformed commands as well.
+    assert_eq!(dirty.sim.counters().drive_commands, clean.sim.counters().drive_commands);
+    assert!(dirty.sim.counters().decode_errors >= 150 * garbage.len() as u64);
+    // And the runs are the same, period for period, to the last bit.
+    assert_eq!(clean_samples.len(), dirty_samples.len());
+    for (a, b) in clean_samples.iter().zip(&dirty_samples) {
+        assert_eq!(
+            (a.stop, a.command, a.wheels, a.truth, a.drive),
+            (b.stop, b.command, b.wheels, b.truth, b.drive),
+            "at {:.3} s",
+            a.t
+        );
+    }
+    let t = clean.now();
+    let (a, b) = (clean.backend.sense(t), dirty.backend.sense(t));
+    assert_eq!(a.odometry, b.odometry);
+    assert_eq!(a.scan, b.scan);
+}
+
+/// Well-formed frames that no genuine module sends: an encoder count 100 m
+/// away and drive commands from another node. At rest, so that any change
+/// of the odometry could only come from the forged frame.
+#[test]
+fn forged_frames_are_faults_not_motion() {
+    let mut rig = Rig::new(HeadingSource::Gyro);
+    let mut intruder = rig.bus.attach("intruder");
+    rig.run(0.5, Some(([0.0, 0.0], false)));
+    let odometry = rig.backend.sense(rig.now()).odometry;
 
     // A well-formed ENCODERS frame 100 m away is refused as a jump: a
     // fault, not motion.
@@ -608,6 +814,139 @@ fn garbage_frames_are_counted_and_do_not_move_the_robot() {
     intruder.send(&other).expect("the in-process bus takes every frame");
     let samples = rig.run(0.02, Some(([0.6, 0.0], false)));
     assert_eq!(samples[0].fault, Some(BaseFault::OtherMaster));
+}
+
+/// Review finding: a drive that reset was marked as a module fault but its
+/// counts were not re-baselined, so the restart from 0 was read as a jump
+/// (or, judged over a long silence, integrated as motion). The boot-up
+/// heartbeat now re-baselines: no jump, and the odometry stays with the
+/// truth.
+#[test]
+fn a_drive_that_boots_again_is_rebaselined_not_a_jump() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Encoders);
+    rig.wheels(0.3, 0.0, 0.0);
+    rig.wheels(4.0, 0.5, 0.5);
+    assert!(rig.backend.odometry().pose().translation.x > 2.5);
+    let before = rig.backend.counters();
+    // A quick reset: 30 ms without drive frames (under the silence limit),
+    // its boot-up, then counts from 0.
+    tamper(&t).drop_encoders = true;
+    rig.wheels(0.03, 0.5, 0.5);
+    let mut node = rig.bus.attach("rebooted drive");
+    let boot_up = CanMessage::Heartbeat {
+        node: can::node::DRIVE,
+        state: can::NmtState::BootUp,
+    };
+    node.send(&boot_up.encode())
+        .expect("the in-process bus takes every frame");
+    {
+        let mut t = tamper(&t);
+        t.restart_counts();
+        t.drop_encoders = false;
+    }
+    rig.wheels(0.5, 0.5, 0.5);
+    let c = rig.backend.counters();
+    assert_eq!(c.watchdog.encoder_jumps, 0, "{c:?}");
+    assert_eq!(c.encoder_rebaselines, before.encoder_rebaselines + 1, "{c:?}");
+    assert_eq!(c.watchdog.silences, before.watchdog.silences, "not a silence: {c:?}");
+    // The boot-up is a module fault until the drive says operational: the
+    // wheels stopped. What the odometry missed is the 30 ms without frames
+    // and one increment at 0.5 m/s, under 3 cm.
+    assert_eq!(rig.sim.wheel_speeds(), (0.0, 0.0));
+    let (dp, dh) = rig.odometry_error();
+    assert!(dp < 0.03 && dh < 1e-3, "odometry off by {dp:.4} m, {dh:.5} rad");
+}
+
+/// Review finding: the jump limit grew with the silence (5 m/s × the
+/// gap), so a drive that browned out after 2 m, was silent 1 s and came
+/// back counting from 0, its boot-up lost, was integrated as 2 m of motion
+/// backwards. The first counts after a silence now only set the
+/// reference.
+#[test]
+fn the_first_counts_after_a_drive_silence_are_not_integrated() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Encoders);
+    rig.wheels(0.3, 0.0, 0.0);
+    rig.wheels(4.0, 0.5, 0.5);
+    let before = rig.backend.counters();
+    {
+        let mut t = tamper(&t);
+        t.drop_encoders = true;
+        t.drop_status = true;
+    }
+    rig.wheels(1.0, 0.5, 0.5);
+    assert!(
+        rig.backend.faults().contains(&BaseFault::Silent(BaseModule::Drive)),
+        "{:?}",
+        rig.backend.faults()
+    );
+    {
+        let mut t = tamper(&t);
+        t.restart_counts();
+        t.drop_encoders = false;
+        t.drop_status = false;
+    }
+    rig.wheels(0.5, 0.5, 0.5);
+    let c = rig.backend.counters();
+    assert_eq!(c.watchdog.encoder_jumps, 0, "{c:?}");
+    assert_eq!(c.encoder_rebaselines, before.encoder_rebaselines + 1, "{c:?}");
+    // The silence stopped the drives within 50 ms and a period; the
+    // odometry missed that much travel at 0.5 m/s, not 2 m.
+    assert_eq!(rig.sim.wheel_speeds(), (0.0, 0.0));
+    let (dp, dh) = rig.odometry_error();
+    assert!(dp < 0.04 && dh < 1e-3, "odometry off by {dp:.4} m, {dh:.5} rad");
+}
+
+/// Review finding: DRIVE_STATUS (10 Hz) kept the drive alive against a
+/// 50 ms silence limit, so with ENCODERS gone the fault toggled every
+/// 100 ms (and the odometry froze). The drive is judged by its encoders
+/// alone, and a malformed frame is never heard.
+#[test]
+fn a_drive_that_sends_only_its_status_stays_silent() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Gyro);
+    rig.cruise();
+    let from = rig.now();
+    tamper(&t).drop_encoders = true;
+    let only_status = rig.run(1.0, Some(([0.6, 0.0], true)));
+    {
+        let mut t = tamper(&t);
+        t.drop_encoders = false;
+        t.garble_encoders = true;
+    }
+    let decode_errors = rig.backend.counters().decode_errors;
+    let garbled = rig.run(1.0, Some(([0.6, 0.0], true)));
+    let onset = from + DRIVE_LIMIT_S + 0.011;
+    for s in only_status.iter().chain(&garbled).filter(|s| s.t >= onset) {
+        assert_eq!(s.fault, Some(BaseFault::Silent(BaseModule::Drive)), "at {:.3} s", s.t);
+        assert_eq!(s.stop, Some(StopReason::BaseFault), "at {:.3} s", s.t);
+    }
+    assert!(
+        only_status
+            .iter()
+            .chain(&garbled)
+            .filter(|s| s.t >= onset + 0.1)
+            .all(Sample::wheels_still)
+    );
+    assert_eq!(rig.backend.counters().watchdog.silences[0], 1);
+    // The status frames still arrived and were read.
+    assert_eq!(rig.backend.drive_state(), Some(DriveState::Stopped));
+    // A hundred malformed ENCODERS a second: each counted, none heard.
+    let garbage = rig.backend.counters().decode_errors - decode_errors;
+    assert!((95..=105).contains(&garbage), "{garbage} decode errors in 1 s");
+}
+
+/// As for the drive: the IMU's COMPASS (10 Hz) does not keep it alive
+/// against its 50 ms limit once the GYRO has stopped.
+#[test]
+fn an_imu_that_sends_only_its_compass_stays_silent() {
+    let (mut rig, t) = Rig::tampered(HeadingSource::Gyro);
+    rig.cruise();
+    let from = rig.now();
+    tamper(&t).drop_gyro = true;
+    let samples = rig.run(1.0, Some(([0.6, 0.0], true)));
+    for s in samples.iter().filter(|s| s.t >= from + 0.05 + 0.011) {
+        assert_eq!(s.fault, Some(BaseFault::Silent(BaseModule::Imu)), "at {:.3} s", s.t);
+    }
+    assert_eq!(rig.backend.counters().watchdog.silences[2], 1);
 }
 
 #[test]

@@ -13,6 +13,16 @@
 //! drives, braked by DRIVE_STOP, never jump to a speed that a brake ramp
 //! still carries. The supervisor in turn needs the deadman released once
 //! before it asks for motion again. `halt` sends DRIVE_STOP.
+//!
+//! A drive that reports it stopped itself (its own command watchdog:
+//! DRIVE_CMD frames did not reach it for 100 ms) is such a fault too,
+//! [`BaseFault::DriveSelfStopped`], held as a bus error is: otherwise the
+//! next DRIVE_CMD would put the speed it had before the stall straight back
+//! on braked wheels. A drive that reports "stopped" (DRIVE_STOP latched)
+//! without our asking needs no rule of its own: another node's DRIVE_STOP
+//! is [`BaseFault::OtherMaster`], and a drive leaving its fault state
+//! latches "stopped" after a [`BaseFault::ModuleFault`] that already
+//! started the rule above.
 
 use nalgebra::Isometry2;
 use teleop_protocol::can::{BusError, BusEvent, CanBus, CanMessage, DriveState, NmtState, RawFrame, node};
@@ -92,6 +102,9 @@ pub struct CanCounters {
     pub drive_stops: u64,
     /// Times the drive reported that its own command watchdog stopped it.
     pub drive_watchdog_stops: u64,
+    /// Times the odometry forgot the encoder counts (the drive booted, or
+    /// came back from a silence) instead of integrating across.
+    pub encoder_rebaselines: u64,
     /// Drains that stopped at [`MAX_EVENTS_PER_SENSE`] with events left.
     pub drains_capped: u64,
     /// The bus watchdog's counts.
@@ -189,6 +202,7 @@ impl CanBackend {
             scans,
             incomplete_scans: incomplete,
             watchdog: self.watchdog.counts(),
+            encoder_rebaselines: self.odometry.rebaselines(),
             ..self.counters
         }
     }
@@ -225,6 +239,13 @@ impl CanBackend {
         use BaseModule::*;
         match message {
             CanMessage::Encoders { right, left } => {
+                if self.watchdog.is_silent(Drive) {
+                    // The first counts after a silence are not trusted as
+                    // one increment (a drive that reset without its boot-up
+                    // reaching us counts from 0): they only set the
+                    // reference.
+                    self.odometry.rebaseline();
+                }
                 self.watchdog.heard(Drive, now_s);
                 if let Err(jump) = self.odometry.encoders(right, left, now_s) {
                     self.watchdog.event(BaseFault::EncoderJump, now_s);
@@ -234,12 +255,21 @@ impl CanBackend {
                 }
             }
             CanMessage::DriveStatus { state, faults, .. } => {
-                self.watchdog.heard(Drive, now_s);
-                if state == DriveState::WatchdogStopped && self.drive_state != Some(state) {
-                    self.counters.drive_watchdog_stops += 1;
-                    tracing::warn!(
-                        "the drive stopped by its own command watchdog: DRIVE_CMD frames are not reaching it"
-                    );
+                // Not a sign of life: the drive is judged by its ENCODERS
+                // alone (see the watchdog), as a 10 Hz status would keep a
+                // drive whose encoders stopped alive half the time.
+                if state == DriveState::WatchdogStopped {
+                    // Its wheels are braked and the next enabled DRIVE_CMD
+                    // would put the old speed back on them at once: a fault,
+                    // so DRIVE_STOP goes out until the supervisor's command
+                    // is at rest, and the operator restarts on purpose.
+                    self.watchdog.event(BaseFault::DriveSelfStopped, now_s);
+                    if self.drive_state != Some(state) {
+                        self.counters.drive_watchdog_stops += 1;
+                        tracing::warn!(
+                            "the drive stopped by its own command watchdog: DRIVE_CMD frames are not reaching it"
+                        );
+                    }
                 }
                 self.drive_state = Some(state);
                 self.set_status_fault(Drive, state == DriveState::Fault || faults != 0);
@@ -249,17 +279,19 @@ impl CanBackend {
                 self.odometry.gyro(yaw_rate_rps, seq, now_s);
             }
             CanMessage::Compass { heading_rad, valid } => {
-                self.watchdog.heard(Imu, now_s);
+                // 10 Hz against the IMU's 50 ms limit: the GYRO alone says
+                // whether it is alive, as ENCODERS do for the drive.
                 self.odometry.compass(heading_rad, valid);
             }
-            CanMessage::SonarBank { bank, ranges_mm } => {
-                self.watchdog.heard(Sonar, now_s);
-                if let Err(e) = self.scans.bank(bank, ranges_mm) {
-                    // The codec refuses such banks; counted all the same.
+            CanMessage::SonarBank { bank, ranges_mm } => match self.scans.bank(bank, ranges_mm) {
+                Ok(()) => self.watchdog.heard(Sonar, now_s),
+                Err(e) => {
+                    // The codec refuses such banks; counted all the same,
+                    // and, like any refused frame, not a sign of life.
                     self.counters.decode_errors += 1;
                     tracing::warn!(error = %e, "sonar bank refused");
                 }
-            }
+            },
             CanMessage::SonarScanDone { seq } => {
                 self.watchdog.heard(Sonar, now_s);
                 match self.scans.done(seq, now_s) {
@@ -275,7 +307,18 @@ impl CanBackend {
                 self.bumpers = contacts;
             }
             CanMessage::Heartbeat { node: n, state } => match module_of(n) {
-                Some(m) => self.set_nmt_fault(m, state != NmtState::Operational),
+                Some(m) => {
+                    if state == NmtState::BootUp {
+                        // The node reset: its counters and seqs restarted
+                        // from 0 (the frame map's re-baselining rule).
+                        match m {
+                            Drive => self.odometry.rebaseline(),
+                            Imu => self.odometry.gyro_restarted(),
+                            Sonar | Bumper => {}
+                        }
+                    }
+                    self.set_nmt_fault(m, state != NmtState::Operational)
+                }
                 None if n == node::MASTER => self.watchdog.event(BaseFault::OtherMaster, now_s),
                 None => self.counters.unexpected_frames += 1,
             },

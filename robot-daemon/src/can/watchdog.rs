@@ -4,16 +4,21 @@
 //!
 //! **Silence.** Each module is judged by its own data frames (a heartbeat
 //! alone does not keep a module alive: firmware whose sensor loop hangs may
-//! still send it): the drive by ENCODERS and DRIVE_STATUS, the IMU by GYRO
-//! and COMPASS, the sonar by SONAR_BANK and SONAR_SCAN_DONE, the bumpers by
-//! BUMPERS. A module is silent once its newest frame is older than its
-//! limit ([`ModuleLimits`]); one never heard, once the limit has passed
-//! since the watchdog was first asked. Silence clears when the module is
-//! heard again.
+//! still send it): the drive by ENCODERS only (its 10 Hz DRIVE_STATUS
+//! cannot vouch for a 50 ms limit: with the encoders gone it would clear
+//! the fault every 100 ms, and the odometry would be frozen meanwhile), the
+//! IMU by GYRO only (its COMPASS is 10 Hz too), the sonar by SONAR_BANK and
+//! SONAR_SCAN_DONE,
+//! the bumpers by BUMPERS. Only frames that decode count: a module sending
+//! nothing but malformed frames is silent. A module is silent once its
+//! newest frame is older than its limit ([`ModuleLimits`]); one never
+//! heard, once the limit has passed since the watchdog was first asked.
+//! Silence clears when the module is heard again.
 //!
 //! **Events.** A bus error (bus-off, error-passive or warning, no ack,
-//! overflow, a failed send, a closed interface), an impossible encoder jump
-//! and drive commands from another node are events, not states: each is a
+//! overflow, a failed send, a closed interface), an impossible encoder
+//! jump, drive commands from another node and a drive that stopped by its
+//! own command watchdog are events, not states: each is a
 //! fault from when it happens until both [`ModuleLimits::error_hold_s`] has
 //! passed *and* every module has been heard since. So a bus-off holds the
 //! robot until the bus carries every module's traffic again, and a bus that
@@ -123,7 +128,18 @@ impl BusWatchdog {
     pub fn heard(&mut self, module: BaseModule, now_s: f64) {
         self.started_s.get_or_insert(now_s);
         self.event_no += 1;
-        self.heard[index(module)] = Some((now_s, self.event_no));
+        let i = index(module);
+        self.heard[i] = Some((now_s, self.event_no));
+        self.silent[i] = false;
+    }
+
+    /// Whether `module` was silent at the last [`BusWatchdog::faults`] and
+    /// has not been heard since: the next frame from it is its first after
+    /// a silence. Judged by `faults` (after each drain), not by the gap
+    /// between read times, so frames that merely waited in the queue
+    /// through a late servo period do not count as a silence.
+    pub fn is_silent(&self, module: BaseModule) -> bool {
+        self.silent[index(module)]
     }
 
     /// `module` reports whether it is well (its status or heartbeat).
@@ -149,6 +165,9 @@ impl BusWatchdog {
             }
             BaseFault::EncoderJump => self.counts.encoder_jumps += 1,
             BaseFault::OtherMaster => self.counts.other_master += 1,
+            // Raised by every status frame that reports it; the backend
+            // counts the stops themselves (`drive_watchdog_stops`).
+            BaseFault::DriveSelfStopped => {}
             BaseFault::Silent(_) | BaseFault::ModuleFault(_) => return,
         }
         self.event_no += 1;
