@@ -296,7 +296,7 @@ impl Odometry {
 
     /// A GYRO frame read at `now_s`: its rate over one gyro period joins
     /// the turn of the next encoder increment. Lost samples (a gap in
-    /// `seq`) up to `MAX_GYRO_GAP` are filled in with this one's rate; a
+    /// `seq`) up to five (`MAX_GYRO_GAP`) are filled in with this one's rate; a
     /// longer gap, or a repeated `seq`, leaves the next increment to the
     /// encoders. Non-finite rates are ignored.
     pub fn gyro(&mut self, yaw_rate_rps: f64, seq: u8, now_s: f64) {
