@@ -78,12 +78,21 @@ pub enum DemoError {
     /// The robot's loop thread died.
     #[error("the robot's control loop panicked")]
     LoopPanicked,
+    /// The simulated base still reports faults after its boot.
+    #[error(
+        "the simulated base is not well {BASE_READY_TIMEOUT:?} after start (faults: {0}); run with RUST_LOG=info to see why"
+    )]
+    BaseNotReady(String),
 }
 
 /// The route follower steers by odometry, which drifts from the truth
 /// by a few centimetres over a room; a true position this much beyond the
 /// goal tolerance still counts as arrived (m).
 const ODOMETRY_SLACK_M: f64 = 0.15;
+
+/// How long the demo waits for the simulated base to come up (its modules
+/// boot in 0.1 s).
+const BASE_READY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Runs the demo to the end of the input; call inside tokio.
 pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
@@ -115,6 +124,18 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
     let addr = robot
         .local_addr
         .ok_or_else(|| DemoError::Identity("robot has no address".into()))?;
+    // A CAN base's modules boot for a moment, a base fault after which the
+    // deadman must be released once; an input that holds it from the start
+    // (a route, a model, a script) would then never move the robot. The
+    // operator connects once the base is well, as it would to a robot that
+    // has been running for a while.
+    let mut telemetry = robot.telemetry.clone();
+    let ready = telemetry.wait_for(|t| t.t_s > 0.0 && t.base.as_ref().is_none_or(|b| b.faults.is_empty()));
+    if tokio::time::timeout(BASE_READY_TIMEOUT, ready).await.is_err() {
+        let faults = robot.telemetry.borrow().base.as_ref().map(|b| b.faults.clone());
+        let _ = robot.shutdown().await;
+        return Err(DemoError::BaseNotReady(format!("{faults:?}")));
+    }
 
     let drove = drive(DriveOptions {
         dial: Dial::Connect {

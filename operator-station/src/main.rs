@@ -101,6 +101,10 @@ struct DemoArgs {
     /// Loop periods, gains and limits: `default` or `paper`.
     #[arg(long)]
     profile: Option<String>,
+    /// The simulated robot's base: `sim` (the plant directly) or `sim-can`
+    /// (the same plant behind the CAN frame map, driven by the CAN backend).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "sim-can"])]
+    backend: String,
     /// End after this many seconds.
     #[arg(long)]
     time_limit: Option<f64>,
@@ -186,6 +190,7 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
             scenario: args.scenario,
             method: args.method,
             profile: args.profile,
+            backend: Some(args.backend),
             ..ServeConfig::default()
         },
         input: args.input,

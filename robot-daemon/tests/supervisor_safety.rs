@@ -901,6 +901,32 @@ fn a_deadman_released_during_a_base_fault_does_not_rearm_the_robot() {
     assert!(end.drive.u > 0.3, "should drive after a fresh release: {:?}", end.drive);
 }
 
+/// The modules boot (a base fault) before any controller is connected: no
+/// stick was held through that, so the controller who joins afterwards
+/// drives without first releasing the deadman. Found in `demo --backend
+/// sim-can`, where the route follower, holding the deadman from its first
+/// command, never moved the robot.
+#[test]
+fn a_base_fault_with_no_controller_asks_nothing_of_the_next_one() {
+    let mut rig = Rig::free_space();
+    rig.sup.leave(ALICE);
+    rig.fault = Some(BaseFault::Bus(robot_daemon::core::fault::BusFault::BusOff));
+    for _ in 0..rig.ticks_per_command * 4 {
+        assert!(rig.advance().still());
+    }
+    rig.fault = None;
+    rig.advance();
+    assert!(rig.sup.join(ALICE, Role::Controller, "alice", WIRE_VERSION).is_ok());
+    let moving = rig.run(1.0, Some([0.8, 0.0]));
+    let end = moving.last().expect("a second of ticks").tick;
+    assert_eq!(end.stop, None);
+    assert!(
+        end.drive.u > 0.3,
+        "a fault before the session disarmed it: {:?}",
+        end.drive
+    );
+}
+
 // 6. Leaving and the lease --------------------------------------------------
 
 #[test]

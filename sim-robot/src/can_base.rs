@@ -401,13 +401,19 @@ impl SimCanBase {
                 last_seq: self.drive.last_seq,
             });
         }
-        if self.gyro.due(now) {
+        let ticks = self.gyro.due_ticks(now);
+        if ticks > 0 {
+            // A sample per tick: the ticks a stall skipped are samples the
+            // master never gets, so their seq numbers are skipped too and it
+            // sees the loss (the rate is a rate, not a count: a missing
+            // sample is a missing turn).
+            let seq = self.gyro_seq.wrapping_add((ticks - 1) as u8);
             let noise = gaussian(&mut self.imu_rng, self.config.gyro_noise_rps);
             out.push(CanMessage::Gyro {
                 yaw_rate_rps: self.plant.velocity().1 + self.config.gyro_bias_rps + noise,
-                seq: self.gyro_seq,
+                seq,
             });
-            self.gyro_seq = self.gyro_seq.wrapping_add(1);
+            self.gyro_seq = seq.wrapping_add(1);
         }
         if self.compass.due(now) {
             let noise = gaussian(&mut self.imu_rng, self.config.compass_noise_rad);
@@ -573,14 +579,22 @@ impl Ticker {
     }
 
     fn due(&mut self, now: f64) -> bool {
+        self.due_ticks(now) > 0
+    }
+
+    /// How many ticks have come since the last one that fired: 0 if none is
+    /// due, 1 on time, more after a stall (the skipped ticks are not sent).
+    fn due_ticks(&mut self, now: f64) -> u64 {
         let origin = *self.origin.get_or_insert(now);
         let k = (now - origin) / self.period + TIME_EPS;
         if k < self.next as f64 {
-            return false;
+            return 0;
         }
         // k ≥ 0 here; the cast saturates for absurd times.
-        self.next = k.floor() as u64 + 1;
-        true
+        let next = k.floor() as u64 + 1;
+        let ticks = next - self.next;
+        self.next = next;
+        ticks
     }
 }
 
@@ -651,6 +665,41 @@ mod tests {
         assert!(t.due(0.55));
         assert!(!t.due(0.59));
         assert!(t.due(0.6));
+        // How many ticks a stall spanned: the gyro skips that many seq numbers.
+        let mut t = Ticker::new(0.01);
+        assert_eq!(t.due_ticks(0.0), 1);
+        assert_eq!(t.due_ticks(0.005), 0);
+        assert_eq!(t.due_ticks(0.01), 1);
+        assert_eq!(t.due_ticks(0.045), 3);
+        assert_eq!(t.due_ticks(0.05), 1);
+    }
+
+    /// Found in `demo --backend sim-can`: with the base stepped by a control
+    /// loop that ran late, one GYRO frame stood for several periods with no
+    /// gap in its seq, and the master's heading lost the turns in between.
+    #[test]
+    fn a_stalled_imu_skips_the_seq_of_the_samples_it_missed() {
+        let scenario = Scenario::parse(
+            "name = \"open\"\nduration_s = 10.0\n[robot]\nstart = [0.0, 0.0]\n[operator]\nwaypoints = [[5.0, 0.0]]\n",
+            "open.toml",
+        )
+        .expect("a valid scenario");
+        let bus = teleop_protocol::can::InProcessBus::new();
+        let mut master = bus.attach("master");
+        let mut base = SimCanBase::new(&scenario, 1, CanBaseConfig::default(), Box::new(bus.attach("base")))
+            .expect("the base starts");
+        let mut seqs = Vec::new();
+        for now in [0.0, 0.01, 0.045] {
+            base.step(now);
+            while let Some(event) = master.try_recv() {
+                if let teleop_protocol::can::BusEvent::Frame(f) = event
+                    && let Ok(CanMessage::Gyro { seq, .. }) = CanMessage::decode(&f)
+                {
+                    seqs.push(seq);
+                }
+            }
+        }
+        assert_eq!(seqs, [0, 1, 4]);
     }
 
     #[test]

@@ -469,12 +469,14 @@ impl Supervisor {
         self.last_tick_s = Some(now_s);
         self.pose = sensors.odometry;
         self.counters.contacts = sensors.contacts;
-        if sensors.fault.is_some() {
+        if sensors.fault.is_some() && self.lease.is_held() {
             // When the fault clears the stick may still be held: the robot
             // stays still until the deadman has been released once *after*
             // it, as after an e-stop reset. Disarmed on every faulted tick,
             // not only the first: a release during the fault (which arrives
-            // between ticks) must not count.
+            // between ticks) must not count. A fault with no controller (the
+            // modules booting before anyone connects) had no stick held
+            // through it, and asks nothing of the one who comes later.
             self.armed = false;
         }
         self.base_fault = sensors.fault;
