@@ -3,8 +3,9 @@
 //! Pure: the global path planner ([`gpp`], eq 1–2), force saturation
 //! ([`haptics`], eq 4–5) and the session's link state ([`link`]: commands,
 //! RTT, loss, the faded torque, the report). Glue: input sources
-//! ([`input`], [`keyboard`]), the QUIC session ([`drive`]) and the
-//! in-process demo ([`demo`]).
+//! ([`input`], [`keyboard`]), real devices with their motors ([`devices`]:
+//! evdev joysticks and gamepads, the seed's serial haptic joystick), the
+//! QUIC session ([`drive`]) and the in-process demo ([`demo`]).
 
 pub mod config;
 pub mod delay;

@@ -8,7 +8,9 @@
 //!   `FF_CONSTANT` or rumble effect, and when to send it), [`listing`]
 //!   (what `operator-station devices` prints, choosing a device by name);
 //! - glue: [`evdev`] (`/dev/input/event*`: reader and force threads,
-//!   hot-plug, `devices`, `--calibrate` and `test-force`).
+//!   hot-plug, `devices`, `--calibrate` and `test-force`) and [`serial`]
+//!   (the seed's joystick: its protocol and host state machine are pure,
+//!   its port thread is glue).
 
 pub mod calibration;
 pub mod evdev;
