@@ -237,6 +237,17 @@ impl Rig {
         }
     }
 
+    /// Two GPP periods of Alice's stick pushed with the deadman released:
+    /// the robot stays still throughout.
+    fn release_deadman(&mut self) {
+        for _ in 0..self.ticks_per_command * 2 {
+            if self.command_due() {
+                assert_eq!(self.send([0.8, 0.0], false), Ok(()));
+            }
+            assert!(self.advance().still());
+        }
+    }
+
     /// One servo period, with Alice sending V_d if a command is due.
     fn step(&mut self, v_d: Option<[f64; 2]>) -> Sample {
         if let Some(v_d) = v_d
@@ -842,12 +853,7 @@ fn a_base_fault_brakes_and_needs_the_deadman_released_once_it_clears() {
         assert!(!s.status.has(Status::BASE_FAULT), "BASE_FAULT bit set at {:.2} s", s.t);
     }
     // Released once, then held: it drives.
-    for _ in 0..rig.ticks_per_command * 2 {
-        if rig.command_due() {
-            assert_eq!(rig.send([0.8, 0.0], false), Ok(()));
-        }
-        assert!(rig.advance().still());
-    }
+    rig.release_deadman();
     let moving = rig.run(1.0, Some([0.8, 0.0]));
     let end = moving.last().expect("a second of ticks").tick;
     assert_eq!(end.stop, None);
@@ -889,12 +895,7 @@ fn a_deadman_released_during_a_base_fault_does_not_rearm_the_robot() {
         assert_eq!(s.tick.stop, Some(StopReason::Deadman), "at {:.2} s", s.t);
     }
     // Released after the fault, then held: it drives.
-    for _ in 0..rig.ticks_per_command * 2 {
-        if rig.command_due() {
-            assert_eq!(rig.send([0.8, 0.0], false), Ok(()));
-        }
-        assert!(rig.advance().still());
-    }
+    rig.release_deadman();
     let moving = rig.run(1.0, Some([0.8, 0.0]));
     let end = moving.last().expect("a second of ticks").tick;
     assert_eq!(end.stop, None);
