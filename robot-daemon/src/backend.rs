@@ -5,7 +5,7 @@ use nalgebra::{Isometry2, Point2};
 use sim_robot::plant::DiffDrive;
 use sim_robot::scenario::Scenario;
 use sim_robot::sonar::{InvalidSonarConfig, SonarRing};
-use sim_robot::world::World;
+use sim_robot::world::{Contacts, World};
 
 use crate::can::CanCounters;
 use crate::core::fault::BaseFault;
@@ -71,8 +71,7 @@ pub struct SimBackend {
     scan: Option<Scan>,
     drive: DriveCommand,
     last_s: Option<f64>,
-    contacts: u32,
-    touching: bool,
+    contacts: Contacts,
 }
 
 /// Longest step the plant integrates at once (s): the time since the last
@@ -95,8 +94,7 @@ impl SimBackend {
             scan: None,
             drive: DriveCommand::default(),
             last_s: None,
-            contacts: 0,
-            touching: false,
+            contacts: Contacts::default(),
         })
     }
 }
@@ -124,11 +122,7 @@ impl Backend for SimBackend {
         }
         let pose = self.plant.pose();
         let centre = Point2::from(pose.translation.vector);
-        let touching = self.world.clearance(centre, self.radius_m, now_s) < 0.0;
-        if touching && !self.touching {
-            self.contacts += 1;
-        }
-        self.touching = touching;
+        self.contacts.sense(&self.world, centre, self.radius_m, now_s);
         if now_s >= self.next_scan_s {
             self.scan = Some(Scan {
                 ranges: self.sonar.scan(&self.world, &pose, now_s),
@@ -139,7 +133,7 @@ impl Backend for SimBackend {
         Sensors {
             odometry: self.plant.odometry(),
             scan: self.scan.as_ref(),
-            contacts: self.contacts,
+            contacts: self.contacts.count,
             fault: None,
         }
     }

@@ -35,7 +35,7 @@ use teleop_protocol::can::{
 use crate::plant::{DiffDrive, wrap_angle};
 use crate::scenario::Scenario;
 use crate::sonar::{InvalidSonarConfig, SonarRing};
-use crate::world::World;
+use crate::world::{Contacts, World};
 
 /// Parameters of the simulated CAN modules. `Default` is the frame map's
 /// nominal rates on the simulated base.
@@ -187,8 +187,7 @@ pub struct SimCanBase {
     reported_status: Option<(DriveState, u8)>,
     bumper_bits: u8,
     reported_bumpers: Option<u8>,
-    touching: bool,
-    contacts: u32,
+    contacts: Contacts,
     counters: CanBaseCounters,
 }
 
@@ -240,8 +239,7 @@ impl SimCanBase {
             reported_status: None,
             bumper_bits: 0,
             reported_bumpers: None,
-            touching: false,
-            contacts: 0,
+            contacts: Contacts::default(),
             counters: CanBaseCounters::default(),
             config,
         })
@@ -284,7 +282,7 @@ impl SimCanBase {
     /// Contacts so far: how many times the robot went from free to touching
     /// an obstacle (counted as `SimBackend` counts them).
     pub fn contacts(&self) -> u32 {
-        self.contacts
+        self.contacts.count
     }
 
     /// Stops (`true`) or resumes all sending, as a module that died would;
@@ -366,16 +364,12 @@ impl SimCanBase {
         }
     }
 
-    /// Touching as `SimBackend` decides it (clearance of the robot's disc
-    /// below 0), plus which segments: the one facing each touching obstacle.
+    /// Touching as [`Contacts`] decides it (as `SimBackend` does), plus
+    /// which segments: the one facing each touching obstacle.
     fn sense_contacts(&mut self, now: f64) {
         let pose = self.plant.pose();
         let centre = Point2::from(pose.translation.vector);
-        let touching = self.world.clearance(centre, self.radius_m, now) < 0.0;
-        if touching && !self.touching {
-            self.contacts += 1;
-        }
-        self.touching = touching;
+        let touching = self.contacts.sense(&self.world, centre, self.radius_m, now);
         self.bumper_bits = if touching {
             contact_bits(&self.world, &pose, self.radius_m, now, self.config.bumper_segments)
         } else {

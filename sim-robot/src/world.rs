@@ -141,6 +141,30 @@ impl Obstacle {
     }
 }
 
+/// Contacts of a disc with the world, counted as the simulated bases count
+/// them: the robot touches when its clearance is below 0, and each move
+/// from free to touching is one contact (a bumper pressed, not held).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Contacts {
+    /// Onsets so far.
+    pub count: u32,
+    /// Touching now.
+    pub touching: bool,
+}
+
+impl Contacts {
+    /// The robot's disc (`centre`, `radius_m`) in `world` at `now_s`:
+    /// whether it touches, counting an onset.
+    pub fn sense(&mut self, world: &World, centre: Point2<f64>, radius_m: f64, now_s: f64) -> bool {
+        let touching = world.clearance(centre, radius_m, now_s) < 0.0;
+        if touching && !self.touching {
+            self.count += 1;
+        }
+        self.touching = touching;
+        touching
+    }
+}
+
 /// The obstacles, with their bounding circles precomputed (in the t = 0
 /// placement) so queries can skip far obstacles cheaply.
 #[derive(Debug, Clone, Default)]
