@@ -17,3 +17,4 @@ pub mod haptics;
 pub mod input;
 pub mod keyboard;
 pub mod link;
+pub mod view;

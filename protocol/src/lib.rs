@@ -12,7 +12,9 @@
 //!
 //! Commands and feedback travel as unreliable QUIC datagrams (newest wins, no
 //! head-of-line blocking); everything else on one reliable bidirectional
-//! stream that the operator opens, whoever dialled.
+//! stream that the operator opens, whoever dialled. What the operator sees
+//! (camera frames, the simulator's scene) goes on a view stream of its own
+//! that the robot opens.
 
 pub mod can;
 pub mod certs;
@@ -37,6 +39,16 @@ pub const MAX_DATAGRAM_BYTES: usize = 1024;
 
 /// Largest control-stream message either side accepts (bytes).
 pub const MAX_CONTROL_BYTES: usize = 16 * 1024;
+
+/// Largest view-stream message either side accepts (bytes): a camera
+/// frame or a scene.
+pub const MAX_VIEW_BYTES: usize = 48 * 1024;
+
+/// Most obstacle outlines a [`robot_to_operator::Scene`] carries.
+pub const MAX_OUTLINES: usize = 256;
+
+/// Most vertices of one [`robot_to_operator::Outline::Polygon`].
+pub const MAX_OUTLINE_POINTS: usize = 64;
 
 /// Most sonar ranges a feedback carries.
 pub const MAX_RANGES: usize = 32;

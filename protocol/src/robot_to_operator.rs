@@ -255,3 +255,82 @@ pub struct Pong {
     /// When the robot answered (robot clock, µs).
     pub robot_time_us: u64,
 }
+
+/// Every message on the view stream: one unidirectional stream the robot
+/// opens to each session after the welcome, carrying what the operator
+/// *sees* at a low rate (a few per second), apart from the datagrams that
+/// carry what it *feels*, so a picture never delays a feedback. The robot
+/// sends only the newest of each kind the stream can take.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum View {
+    /// A picture from the forward camera.
+    Frame(CameraFrame),
+    /// The simulator's world (only when the backend is simulated).
+    Scene(Scene),
+}
+
+/// One picture from the robot's forward camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraFrame {
+    /// Increases by one per frame taken: gaps are frames skipped or lost.
+    pub seq: u64,
+    /// When the picture was taken, µs on the robot's clock: earlier than its
+    /// departure by the camera's own latency.
+    pub taken_us: u64,
+    /// Pixels across.
+    pub width: u16,
+    /// Pixels down.
+    pub height: u16,
+    /// Full horizontal field of view (rad).
+    pub fov_rad: f32,
+    /// How `data` is encoded.
+    pub format: ImageFormat,
+    /// The encoded picture, at most [`crate::MAX_VIEW_BYTES`] in all.
+    pub data: Vec<u8>,
+}
+
+/// Encodings of a [`CameraFrame`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ImageFormat {
+    /// PNG, 8-bit RGB.
+    Png,
+}
+
+impl ImageFormat {
+    /// The name Foxglove's `CompressedImage` and browsers know it by.
+    pub fn name(self) -> &'static str {
+        match self {
+            ImageFormat::Png => "png",
+        }
+    }
+}
+
+/// The simulator's world at one instant: the obstacles to draw on the
+/// operator's map, and the robot's true pose to draw next to its odometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scene {
+    /// The instant, µs on the robot's clock.
+    pub t_us: u64,
+    /// The robot's true pose: x, y (m), heading (rad), world frame (the
+    /// odometry starts there too, and drifts).
+    pub truth: [f64; 3],
+    /// Every obstacle's outline, world frame; at most [`crate::MAX_OUTLINES`].
+    pub obstacles: Vec<Outline>,
+}
+
+/// An obstacle's outline, world frame (m).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Outline {
+    /// A disc.
+    Circle {
+        /// Centre.
+        centre: [f32; 2],
+        /// Radius.
+        radius: f32,
+    },
+    /// A closed polygon, at most [`crate::MAX_OUTLINE_POINTS`] vertices.
+    Polygon {
+        /// Vertices in order.
+        points: Vec<[f32; 2]>,
+    },
+}
