@@ -1,7 +1,7 @@
 //! Simulated robot backend: a 2D world of static and moving obstacles, a
 //! sonar ring that is as unreliable as the real Polaroid 6500 ring, a
 //! differential-drive plant with slip and encoder noise, scenario files, a
-//! scripted operator and SVG trajectory plots.
+//! scripted operator and SVG plots (trajectory, Fig. 19).
 //!
 //! Everything here is a pure core: time is an argument and all randomness
 //! comes from `ChaCha8Rng` seeded by the caller, so a scenario gives the same
@@ -25,7 +25,7 @@ pub use can_base::{CanBaseConfig, SimCanBase};
 pub use geometry::Shape;
 pub use operator::{ScriptedOperator, distance_to_polyline};
 pub use plant::{DiffDrive, PlantConfig};
-pub use plot::{PlotError, TrajectoryPlot};
+pub use plot::{Fig19Plot, PlotError, TimedPair, TrajectoryPlot};
 pub use scenario::{GainOverrides, OperatorSpec, RobotSpec, Scenario, ScenarioError};
 pub use sonar::{SonarConfig, SonarRing};
 pub use world::{Motion, Obstacle, World};

@@ -1,6 +1,9 @@
-//! SVG plot of a run, in the style of the seed's Fig. 11/12/14: obstacles,
-//! the operator's route, the robot's path with its disc every k steps,
-//! collision vectors and contacts. Metres on both axes at the same scale.
+//! SVG plots of a run: the trajectory in the style of the seed's Fig.
+//! 11/12/14 (obstacles, the operator's route, the robot's path with its disc
+//! every k steps, collision vectors and contacts; metres on both axes at the
+//! same scale), and the seed's Fig. 19 (X_m, velocities and F_b against
+//! time), which the lab draws from a simulated run and `operator-station
+//! replay` from a recording.
 //!
 //! Text uses plotters' built-in font handling (no `ttf` feature), which
 //! writes SVG `<text>` elements and leaves glyphs to the viewer.
@@ -32,6 +35,12 @@ const PATH: RGBColor = RGBColor(30, 90, 220);
 const DISC: RGBColor = RGBColor(120, 150, 230);
 const VECTOR: RGBColor = RGBColor(245, 140, 20);
 const MOVING: RGBColor = RGBColor(150, 60, 160);
+/// Fig. 19's two lines per panel (first, second value).
+const FIG19_LINES: [RGBColor; 2] = [RGBColor(200, 60, 40), RGBColor(30, 110, 210)];
+/// Fig. 19's size: 900 px wide, a 36 px title, 724 px for three panels.
+const FIG19_W: u32 = 900;
+const FIG19_TITLE_H: u32 = 36;
+const FIG19_THREE_PANELS_H: u32 = 724;
 
 /// Plotting failed (a backend drawing error).
 #[derive(Debug, thiserror::Error)]
@@ -68,6 +77,162 @@ pub struct TrajectoryPlot<'a> {
     pub vectors: &'a [(Point2<f64>, Vector2<f64>)],
     /// Where contacts began (red crosses).
     pub collisions: &'a [Point2<f64>],
+}
+
+/// Two values at one instant (s): forward and left, or u and offset·ω.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedPair {
+    /// Time (s) from the start of the run.
+    pub t: f64,
+    /// The two values.
+    pub v: [f64; 2],
+}
+
+impl TimedPair {
+    /// `v` at `t`.
+    pub fn new(t: f64, v: [f64; 2]) -> Self {
+        TimedPair { t, v }
+    }
+}
+
+/// The seed's Fig. 19 for one run: X_m, the robot's velocities and F_b
+/// against time, one panel each, and τ_b in a fourth when given. Each panel
+/// has its own samples because a recording holds the stick and the feedback
+/// at different rates; an empty panel says that it was not recorded.
+#[derive(Debug, Clone, Default)]
+pub struct Fig19Plot {
+    /// Title above the panels.
+    pub title: String,
+    /// X_m as the operator held it: forward, left (stick units).
+    pub x_m: Vec<TimedPair>,
+    /// The robot's forward speed u and its control point's sideways speed
+    /// offset · ω (m/s).
+    pub velocity: Vec<TimedPair>,
+    /// F_b as the operator station heard it: forward, left (N).
+    pub force: Vec<TimedPair>,
+    /// τ_b as rendered: forward, left; empty draws no panel (the lab's
+    /// figure has three).
+    pub torque: Vec<TimedPair>,
+}
+
+/// One Fig. 19 panel: title, unit, the two lines' names and the samples.
+struct Panel<'a> {
+    name: &'static str,
+    unit: &'static str,
+    lines: [&'static str; 2],
+    samples: &'a [TimedPair],
+}
+
+impl Fig19Plot {
+    /// Render the plot as an SVG document.
+    pub fn to_svg(&self) -> Result<String, PlotError> {
+        let mut panels = vec![
+            Panel {
+                name: "joystick X_m",
+                unit: "stick",
+                lines: ["forward", "left"],
+                samples: &self.x_m,
+            },
+            Panel {
+                name: "robot velocity",
+                unit: "m/s",
+                lines: ["forward u", "sideways offset·ω"],
+                samples: &self.velocity,
+            },
+            Panel {
+                name: "force feedback F_b",
+                unit: "N",
+                lines: ["forward", "left"],
+                samples: &self.force,
+            },
+        ];
+        if !self.torque.is_empty() {
+            panels.push(Panel {
+                name: "rendered torque τ_b",
+                unit: "stick",
+                lines: ["forward", "left"],
+                samples: &self.torque,
+            });
+        }
+        let every = || panels.iter().flat_map(|p| p.samples.iter());
+        let t_end = every()
+            .map(|s| s.t)
+            .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))));
+        let t_end = t_end.map_or(1.0, |t| t.max(1e-3));
+        let height = FIG19_TITLE_H + FIG19_THREE_PANELS_H * panels.len() as u32 / 3;
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (FIG19_W, height)).into_drawing_area();
+            root.fill(&WHITE).map_err(draw_err)?;
+            let (head, body) = root.split_vertically(FIG19_TITLE_H);
+            head.titled(&self.title, ("sans-serif", 20)).map_err(draw_err)?;
+            let areas = body.split_evenly((panels.len(), 1));
+            for (area, panel) in areas.iter().zip(&panels) {
+                let values = panel.samples.iter().flat_map(|s| s.v);
+                let (y0, y1) = axis_range(values, true);
+                let y0 = y0.min(-y1 * 0.1);
+                let caption = if panel.samples.is_empty() {
+                    format!("{}: not recorded", panel.name)
+                } else {
+                    panel.name.to_string()
+                };
+                let mut chart = ChartBuilder::on(area)
+                    .caption(caption, ("sans-serif", 15))
+                    .margin(8)
+                    .x_label_area_size(30)
+                    .y_label_area_size(55)
+                    .build_cartesian_2d(0.0..t_end, y0..y1)
+                    .map_err(draw_err)?;
+                chart
+                    .configure_mesh()
+                    .x_desc("t (s)")
+                    .y_desc(panel.unit)
+                    .light_line_style(RGBColor(235, 235, 235))
+                    .draw()
+                    .map_err(draw_err)?;
+                for (i, (label, colour)) in panel.lines.iter().zip(FIG19_LINES).enumerate() {
+                    chart
+                        .draw_series(LineSeries::new(
+                            panel.samples.iter().map(|s| (s.t, s.v[i])),
+                            colour.stroke_width(1),
+                        ))
+                        .map_err(draw_err)?
+                        .label(*label)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+                }
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .position(SeriesLabelPosition::UpperRight)
+                    .draw()
+                    .map_err(draw_err)?;
+            }
+            root.present().map_err(draw_err)?;
+        }
+        Ok(svg)
+    }
+}
+
+/// An axis range that holds every finite value with 5 % to spare (and
+/// zero, when asked, so that a sign is visible); about 0…1 when there is none.
+pub fn axis_range(values: impl Iterator<Item = f64>, include_zero: bool) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if include_zero {
+        lo = lo.min(0.0);
+    }
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        hi = lo + 1.0;
+    }
+    let pad = (hi - lo) * 0.05;
+    (if include_zero && lo >= 0.0 { 0.0 } else { lo - pad }, hi + pad)
 }
 
 /// Axis-aligned bounds of the data.
@@ -362,5 +527,66 @@ impl TrajectoryPlot<'_> {
                 .legend(move |(x, y)| Circle::new((x + 8, y), 5, style));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(n: u32, f: impl Fn(f64) -> [f64; 2]) -> Vec<TimedPair> {
+        (0..n)
+            .map(|i| f64::from(i) * 0.1)
+            .map(|t| TimedPair::new(t, f(t)))
+            .collect()
+    }
+
+    #[test]
+    fn fig19_says_which_panels_were_not_recorded() {
+        let plot = Fig19Plot {
+            title: "replayed".into(),
+            x_m: Vec::new(),
+            velocity: ramp(30, |t| [0.1 * t, -0.05]),
+            force: ramp(30, |t| [t, 0.0]),
+            torque: Vec::new(),
+        };
+        let svg = plot.to_svg().unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("replayed"));
+        assert!(svg.contains("joystick X_m: not recorded"));
+        assert!(svg.contains("robot velocity") && !svg.contains("robot velocity: not recorded"));
+        assert!(!svg.contains("τ_b"), "no torque, no fourth panel");
+    }
+
+    #[test]
+    fn fig19_draws_torque_in_a_fourth_panel_of_the_same_height() {
+        let three = Fig19Plot {
+            x_m: ramp(10, |t| [t, 0.0]),
+            ..Fig19Plot::default()
+        };
+        let four = Fig19Plot {
+            torque: ramp(10, |t| [0.0, t]),
+            ..three.clone()
+        };
+        let (svg3, svg4) = (three.to_svg().unwrap(), four.to_svg().unwrap());
+        assert!(svg4.contains("rendered torque τ_b"));
+        let height = |svg: &str| {
+            svg.split("height=\"")
+                .nth(1)
+                .and_then(|s| s.split('"').next())
+                .map(str::to_owned)
+        };
+        assert_eq!(height(&svg3).as_deref(), Some("760"));
+        assert_eq!(height(&svg4).as_deref(), Some("1001"));
+    }
+
+    #[test]
+    fn axis_ranges_hold_the_values_and_zero() {
+        assert_eq!(axis_range([].into_iter(), false), (0.0, 1.0));
+        assert_eq!(axis_range([].into_iter(), true).0, 0.0);
+        let (lo, hi) = axis_range([2.0, 4.0, f64::NAN].into_iter(), true);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 4.2).abs() < 1e-12);
+        let (lo, hi) = axis_range([-1.0, 1.0].into_iter(), false);
+        assert!(lo < -1.0 && hi > 1.0);
     }
 }

@@ -1,9 +1,9 @@
 //! SVG plots of sweeps (metric against delay, one line per condition) and
-//! the seed's Fig. 19 (X_m, velocities and F_b against time).
+//! the seed's Fig. 19 (X_m, velocities and F_b against time) of a traced run.
 
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
-use sim_robot::plot::PlotError;
+use sim_robot::plot::{Fig19Plot, PlotError, TimedPair, axis_range};
 
 use super::sim::TraceRow;
 
@@ -34,33 +34,14 @@ pub struct Series {
     pub colour: usize,
 }
 
-fn range(points: impl Iterator<Item = f64>, include_zero: bool) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in points.filter(|v| v.is_finite()) {
-        lo = lo.min(v);
-        hi = hi.max(v);
-    }
-    if include_zero {
-        lo = lo.min(0.0);
-    }
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    if hi - lo < 1e-9 {
-        hi = lo + 1.0;
-    }
-    let pad = (hi - lo) * 0.05;
-    (if include_zero && lo >= 0.0 { 0.0 } else { lo - pad }, hi + pad)
-}
-
 /// A chart of `series` as an SVG document.
 pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<String, PlotError> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (760, 440)).into_drawing_area();
         root.fill(&WHITE).map_err(draw_err)?;
-        let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)), false);
-        let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)), true);
+        let (x0, x1) = axis_range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)), false);
+        let (y0, y1) = axis_range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)), true);
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 20))
             .margin(12)
@@ -110,75 +91,17 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
 }
 
 /// The seed's Fig. 19 for one run: X_m, the robot's velocities and F_b
-/// against time, one panel each.
+/// against time, one panel each (drawn by [`Fig19Plot`], which replay uses too).
 pub fn fig19(title: &str, trace: &[TraceRow]) -> Result<String, PlotError> {
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (900, 760)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
-        let (head, body) = root.split_vertically(36);
-        head.titled(title, ("sans-serif", 20)).map_err(draw_err)?;
-        let panels = body.split_evenly((3, 1));
-        let t_end = trace.last().map_or(1.0, |r| r.t.max(1e-3));
-        type Pick = fn(&TraceRow) -> f64;
-        /// Panel title, unit, and its two lines.
-        type Panel = (&'static str, &'static str, [(&'static str, Pick); 2]);
-        let rows: [Panel; 3] = [
-            (
-                "joystick X_m",
-                "stick",
-                [("forward", |r| r.x_m_x), ("left", |r| r.x_m_y)],
-            ),
-            (
-                "robot velocity",
-                "m/s",
-                [("forward u", |r| r.u), ("sideways offset·ω", |r| r.v_lateral)],
-            ),
-            (
-                "force feedback F_b",
-                "N",
-                [("forward", |r| r.f_b_x), ("left", |r| r.f_b_y)],
-            ),
-        ];
-        for (panel, (name, unit, lines)) in panels.iter().zip(rows) {
-            let (y0, y1) = range(trace.iter().flat_map(|r| lines.iter().map(move |(_, f)| f(r))), true);
-            let y0 = y0.min(-y1 * 0.1);
-            let mut chart = ChartBuilder::on(panel)
-                .caption(name, ("sans-serif", 15))
-                .margin(8)
-                .x_label_area_size(30)
-                .y_label_area_size(55)
-                .build_cartesian_2d(0.0..t_end, y0..y1)
-                .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .x_desc("t (s)")
-                .y_desc(unit)
-                .light_line_style(RGBColor(235, 235, 235))
-                .draw()
-                .map_err(draw_err)?;
-            for (i, (label, f)) in lines.iter().enumerate() {
-                let colour = COLOURS[i * 2];
-                chart
-                    .draw_series(LineSeries::new(
-                        trace.iter().map(|r| (r.t, f(r))),
-                        colour.stroke_width(1),
-                    ))
-                    .map_err(draw_err)?
-                    .label(*label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(draw_err)?;
-        }
-        root.present().map_err(draw_err)?;
+    let pairs = |f: fn(&TraceRow) -> [f64; 2]| trace.iter().map(|r| TimedPair::new(r.t, f(r))).collect();
+    Fig19Plot {
+        title: title.to_string(),
+        x_m: pairs(|r| [r.x_m_x, r.x_m_y]),
+        velocity: pairs(|r| [r.u, r.v_lateral]),
+        force: pairs(|r| [r.f_b_x, r.f_b_y]),
+        torque: Vec::new(),
     }
-    Ok(svg)
+    .to_svg()
 }
 
 #[cfg(test)]
@@ -205,5 +128,35 @@ mod tests {
         assert!(svg.starts_with("<svg") && svg.contains("vision") && svg.contains("remedy"));
         let empty = line_chart("nothing", "x", "y", &[]).unwrap();
         assert!(empty.contains("nothing"));
+    }
+
+    #[test]
+    fn fig19_has_the_three_panels_of_a_trace() {
+        let row = |t: f64| TraceRow {
+            t,
+            x_m_x: t.sin(),
+            x_m_y: 0.5,
+            u: 0.3,
+            v_lateral: -0.1,
+            f_b_x: 2.0 * t,
+            f_b_y: 0.0,
+            tau_x: 0.0,
+            tau_y: 0.0,
+            x: 0.0,
+            y: 0.0,
+            clearance: 1.0,
+        };
+        let trace: Vec<_> = (0..50).map(|i| row(f64::from(i) * 0.1)).collect();
+        let svg = fig19("a run", &trace).unwrap();
+        for text in [
+            "a run",
+            "joystick X_m",
+            "robot velocity",
+            "force feedback F_b",
+            "sideways offset·ω",
+        ] {
+            assert!(svg.contains(text), "{text}");
+        }
+        assert!(!svg.contains("not recorded") && !svg.contains("τ_b"));
     }
 }
