@@ -45,6 +45,21 @@ enum Command {
     /// Play a force on a joystick (or rumble a gamepad) to check force
     /// output, then stop and erase it.
     TestForce(TestForceArgs),
+    /// Summarise a recording (`--record FILE.mcap`) and plot it.
+    Replay(ReplayArgs),
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// The recording (MCAP).
+    file: PathBuf,
+    /// Write fig19.svg (X_m, velocities, F_b against time) and
+    /// trajectory.svg (path, obstacles, collision vectors) into this folder.
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
+    /// Print the summary as JSON instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -140,13 +155,14 @@ fn main() -> ExitCode {
     let quiet = match &cli.command {
         Command::Demo(a) => a.quiet,
         Command::Drive(a) => a.quiet,
-        Command::Devices(_) | Command::TestForce(_) => false,
+        Command::Devices(_) | Command::TestForce(_) | Command::Replay(_) => false,
     };
     init_logging(&cli.log_format, if quiet { "info" } else { "warn" }, !quiet);
-    // The device commands need no runtime.
+    // The device commands and replay need no runtime.
     let device_result = match &cli.command {
         Command::Devices(args) => Some(devices_command(args)),
         Command::TestForce(args) => Some(test_force_command(args).map(|()| ExitCode::SUCCESS)),
+        Command::Replay(args) => Some(replay_command(args).map(|()| ExitCode::SUCCESS)),
         _ => None,
     };
     if let Some(result) = device_result {
@@ -171,7 +187,7 @@ fn main() -> ExitCode {
             Command::Demo(args) => demo_command(args).await,
             Command::Drive(args) => drive_command(*args).await,
             // Handled above.
-            Command::Devices(_) | Command::TestForce(_) => Ok(()),
+            Command::Devices(_) | Command::TestForce(_) | Command::Replay(_) => Ok(()),
         }
     });
     match result {
@@ -429,6 +445,34 @@ fn test_force_command(args: &TestForceArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// `replay`: the summary (text or JSON on stdout) and, with `--plots`, the
+/// two plots, whose paths are printed (on stderr with `--json`, so that
+/// stdout stays JSON).
+fn replay_command(args: &ReplayArgs) -> anyhow::Result<()> {
+    let replay = operator_station::replay::open(&args.file)?;
+    let mut notes = Vec::new();
+    if let Some(dir) = &args.plots {
+        for path in replay.write_plots(dir)? {
+            notes.push(format!("wrote {}", path.display()));
+        }
+        notes.extend(replay.plot_notes().into_iter().map(|n| format!("note: {n}")));
+    }
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    let printed = if args.json {
+        replay.warnings.iter().for_each(|w| eprintln!("warning: {w}"));
+        notes.iter().for_each(|n| eprintln!("{n}"));
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&replay)?)
+    } else {
+        write!(stdout, "{replay}").and_then(|()| notes.iter().try_for_each(|n| writeln!(stdout, "{n}")))
+    };
+    match printed {
+        // `replay FILE | head` closes the pipe early: not an error.
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("cannot write the summary to stdout"),
+        _ => Ok(()),
+    }
 }
 
 /// Logs to stderr, levels from RUST_LOG (else `default`), as text or JSON;
