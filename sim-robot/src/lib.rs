@@ -11,6 +11,7 @@
 //! CAN frame map, so that the daemon's CAN backend can be tested without
 //! hardware.
 
+pub mod camera;
 pub mod can_base;
 pub mod geometry;
 pub mod human;
