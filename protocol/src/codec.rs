@@ -90,7 +90,7 @@ mod tests {
     use super::*;
     use crate::operator_to_robot::{self as up, Command, Hello};
     use crate::robot_to_operator::{self as down, CommandEcho, Counters, Feedback, Status};
-    use crate::{MAX_CONTROL_BYTES, MAX_DATAGRAM_BYTES, Role};
+    use crate::{MAX_CONTROL_BYTES, MAX_DATAGRAM_BYTES, MAX_VIEW_BYTES, Role};
     use proptest::prelude::*;
 
     fn command() -> Command {
@@ -120,6 +120,34 @@ mod tests {
             status: Status(Status::CONTROLLED),
             counters: Counters::default(),
         }
+    }
+
+    fn view_frame() -> down::View {
+        down::View::Frame(down::CameraFrame {
+            seq: 4,
+            taken_us: 3_000,
+            width: 160,
+            height: 96,
+            fov_rad: 1.0,
+            format: down::ImageFormat::Png,
+            data: vec![0x89, b'P', b'N', b'G', 1, 2, 3],
+        })
+    }
+
+    fn view_scene() -> down::View {
+        down::View::Scene(down::Scene {
+            t_us: 5_000,
+            truth: [0.7, 0.7, 0.6],
+            obstacles: vec![
+                down::Outline::Circle {
+                    centre: [2.0, 1.9],
+                    radius: 0.3,
+                },
+                down::Outline::Polygon {
+                    points: vec![[0.0, 0.0], [8.0, 0.0]],
+                },
+            ],
+        })
     }
 
     fn hex(bytes: &[u8]) -> String {
@@ -169,6 +197,28 @@ mod tests {
         assert_eq!(hex(&plain[plain.len() - 8..]), "1000000000000000");
     }
 
+    /// A change to these bytes is a change to the view stream: bump WIRE_VERSION.
+    #[test]
+    fn golden_view_bytes() {
+        assert_eq!(
+            hex(&encode(&view_frame(), MAX_VIEW_BYTES).unwrap()),
+            "0004b817a001600000803f000789504e47010203"
+        );
+        let scene = encode(&view_scene(), MAX_VIEW_BYTES).unwrap();
+        assert_eq!(
+            hex(&scene),
+            "018827666666666666e63f666666666666e63f333333333333e33f02\
+             0000000040\
+             3333f33f9a99993e\
+             010200000000000000000000004100000000"
+        );
+        for view in [view_frame(), view_scene()] {
+            let back: down::View = decode(&encode(&view, MAX_VIEW_BYTES).unwrap(), MAX_VIEW_BYTES).unwrap();
+            assert_eq!(back, view);
+            assert_eq!(back.validate(), Ok(()));
+        }
+    }
+
     #[test]
     fn round_trips() {
         let d = up::Datagram::Command(command());
@@ -213,6 +263,28 @@ mod tests {
             let _ = decode::<up::Control>(&bytes, MAX_CONTROL_BYTES);
             let _ = decode::<down::Datagram>(&bytes, MAX_DATAGRAM_BYTES);
             let _ = decode::<down::Control>(&bytes, MAX_CONTROL_BYTES);
+            if let Ok(view) = decode::<down::View>(&bytes, MAX_VIEW_BYTES) {
+                let _ = view.validate();
+            }
+        }
+
+        /// Bytes that start as a valid view message and are then corrupted
+        /// reach deeper into the decoder than uniform noise.
+        #[test]
+        fn corrupted_view_messages_never_panic_the_decoder(
+            flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
+            cut in any::<prop::sample::Index>(),
+            which in 0..2usize,
+        ) {
+            let mut bytes = encode(&[view_frame(), view_scene()][which], MAX_VIEW_BYTES).unwrap();
+            for (at, value) in flips {
+                let i = at.index(bytes.len());
+                bytes[i] = value;
+            }
+            bytes.truncate(cut.index(bytes.len() + 1));
+            if let Ok(view) = decode::<down::View>(&bytes, MAX_VIEW_BYTES) {
+                let _ = view.validate();
+            }
         }
 
         #[test]

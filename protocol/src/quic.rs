@@ -10,7 +10,12 @@
 //!   after `command_timeout` (≤ 200 ms) without a command;
 //! - a small datagram send buffer ([`DATAGRAM_SEND_BUFFER`]): under
 //!   congestion quinn drops the *oldest* queued datagram, so a backlog of
-//!   stale commands never builds up (quinn#1359).
+//!   stale commands never builds up (quinn#1359);
+//! - two streams at most: the operator's bidirectional control stream and
+//!   the robot's unidirectional view stream ([`write_view`], [`read_view`]),
+//!   each with a window that holds one message of its kind and then some,
+//!   so a peer can make us buffer [`STREAM_WINDOW`] per stream and
+//!   [`CONNECTION_WINDOW`] in all, no more.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -27,6 +32,7 @@ use serde::de::DeserializeOwned;
 use crate::certs;
 use crate::codec::{self, DecodeError, EncodeError};
 use crate::netem::{ImpairedSocket, ImpairmentHandle, LinkImpairment};
+use crate::robot_to_operator::{InvalidView, View};
 
 /// Keep-alive interval.
 pub const KEEP_ALIVE: Duration = Duration::from_millis(250);
@@ -36,6 +42,17 @@ pub const IDLE_TIMEOUT: Duration = Duration::from_secs(3);
 pub const DATAGRAM_SEND_BUFFER: usize = 4 * 1024;
 /// Datagram receive buffer (bytes).
 pub const DATAGRAM_RECEIVE_BUFFER: usize = 64 * 1024;
+/// Receive window of each stream (bytes): four control messages, or one
+/// view message with room to spare. A view stream that its reader does not
+/// drain blocks its writer after this much, which is what makes the robot
+/// skip frames instead of queueing them.
+pub const STREAM_WINDOW: u32 = 64 * 1024;
+/// Receive window of the whole connection (bytes): both streams full.
+pub const CONNECTION_WINDOW: u32 = 2 * STREAM_WINDOW;
+
+// A whole framed view message must fit its stream's window, or a frame
+// could never be delivered.
+const _: () = assert!(4 + crate::MAX_VIEW_BYTES <= STREAM_WINDOW as usize);
 
 /// A peer's certificate, key and the CA it trusts.
 #[derive(Debug)]
@@ -235,13 +252,13 @@ pub fn transport() -> quinn::TransportConfig {
     t.max_idle_timeout(Some(IDLE_TIMEOUT.try_into().expect("idle timeout fits a QUIC varint")));
     t.datagram_send_buffer_size(DATAGRAM_SEND_BUFFER);
     t.datagram_receive_buffer_size(Some(DATAGRAM_RECEIVE_BUFFER));
-    // Control messages are small: a small window bounds what a peer can
-    // make us buffer.
-    t.stream_receive_window((4 * crate::MAX_CONTROL_BYTES as u32).into());
-    t.receive_window((8 * crate::MAX_CONTROL_BYTES as u32).into());
-    // The control stream is the only one; refuse more.
+    // Small windows bound what a peer can make us buffer.
+    t.stream_receive_window(STREAM_WINDOW.into());
+    t.receive_window(CONNECTION_WINDOW.into());
+    // One control stream (the operator opens it) and one view stream (the
+    // robot opens it); refuse more.
     t.max_concurrent_bidi_streams(1u8.into());
-    t.max_concurrent_uni_streams(0u8.into());
+    t.max_concurrent_uni_streams(1u8.into());
     t
 }
 
@@ -256,42 +273,83 @@ pub fn peer_name(connection: &quinn::Connection) -> Option<String> {
     Some(crate::printable_name(cn))
 }
 
-/// A control-stream message could not be read or written.
+/// A control- or view-stream message could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum StreamError {
     /// The stream or connection ended.
-    #[error("control stream closed: {0}")]
+    #[error("stream closed: {0}")]
     Closed(String),
-    /// The message did not decode.
+    /// The message did not decode. After [`DecodeError::TooLarge`] the
+    /// stream cannot be read on (its framing is lost); after the others it
+    /// can.
     #[error(transparent)]
     Decode(#[from] DecodeError),
     /// The message could not be encoded.
     #[error(transparent)]
     Encode(#[from] EncodeError),
+    /// A view message decoded but is out of bounds; the stream reads on.
+    #[error("view message refused: {0}")]
+    Invalid(#[from] InvalidView),
 }
 
-/// Writes one framed message.
+/// Writes one framed control message.
 pub async fn write_message<T: Serialize>(stream: &mut quinn::SendStream, message: &T) -> Result<(), StreamError> {
     let bytes = codec::frame(message, crate::MAX_CONTROL_BYTES)?;
+    write_framed(stream, &bytes).await
+}
+
+/// Reads one framed control message; `Ok(None)` when the peer finished the
+/// stream.
+pub async fn read_message<T: DeserializeOwned>(stream: &mut quinn::RecvStream) -> Result<Option<T>, StreamError> {
+    read_framed(stream, crate::MAX_CONTROL_BYTES).await
+}
+
+/// A view message framed for the view stream, at most
+/// [`crate::MAX_VIEW_BYTES`] in its body: encode once, write to every
+/// session with [`write_framed`].
+pub fn frame_view(view: &View) -> Result<Vec<u8>, EncodeError> {
+    codec::frame(view, crate::MAX_VIEW_BYTES)
+}
+
+/// Writes one view message.
+pub async fn write_view(stream: &mut quinn::SendStream, view: &View) -> Result<(), StreamError> {
+    write_framed(stream, &frame_view(view)?).await
+}
+
+/// Reads one view message, refusing any over [`crate::MAX_VIEW_BYTES`]
+/// before reading its body, and any out of bounds ([`View::validate`]);
+/// `Ok(None)` when the peer finished the stream.
+pub async fn read_view(stream: &mut quinn::RecvStream) -> Result<Option<View>, StreamError> {
+    let view: Option<View> = read_framed(stream, crate::MAX_VIEW_BYTES).await?;
+    if let Some(v) = &view {
+        v.validate()?;
+    }
+    Ok(view)
+}
+
+/// Writes bytes already framed ([`codec::frame`], [`frame_view`]).
+pub async fn write_framed(stream: &mut quinn::SendStream, framed: &[u8]) -> Result<(), StreamError> {
     stream
-        .write_all(&bytes)
+        .write_all(framed)
         .await
         .map_err(|e| StreamError::Closed(e.to_string()))
 }
 
-/// Reads one framed message; `Ok(None)` when the peer finished the stream.
-pub async fn read_message<T: DeserializeOwned>(stream: &mut quinn::RecvStream) -> Result<Option<T>, StreamError> {
+async fn read_framed<T: DeserializeOwned>(
+    stream: &mut quinn::RecvStream,
+    max: usize,
+) -> Result<Option<T>, StreamError> {
     let mut prefix = [0u8; 4];
     match stream.read_exact(&mut prefix).await {
         Ok(()) => {}
         Err(quinn::ReadExactError::FinishedEarly(0)) => return Ok(None),
         Err(e) => return Err(StreamError::Closed(e.to_string())),
     }
-    let len = codec::frame_len(prefix, crate::MAX_CONTROL_BYTES)?;
+    let len = codec::frame_len(prefix, max)?;
     let mut body = vec![0u8; len];
     stream
         .read_exact(&mut body)
         .await
         .map_err(|e| StreamError::Closed(e.to_string()))?;
-    Ok(Some(codec::decode(&body, crate::MAX_CONTROL_BYTES)?))
+    Ok(Some(codec::decode(&body, max)?))
 }

@@ -334,3 +334,223 @@ pub enum Outline {
         points: Vec<[f32; 2]>,
     },
 }
+
+/// A view message that decoded but is out of bounds: input from the
+/// network, refused before anyone draws it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InvalidView {
+    /// A scene with more outlines than [`crate::MAX_OUTLINES`].
+    #[error("scene with {count} outlines, over the {max} limit")]
+    TooManyOutlines {
+        /// Outlines in the scene.
+        count: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// A polygon with more vertices than [`crate::MAX_OUTLINE_POINTS`], or
+    /// fewer than two.
+    #[error("polygon with {count} vertices: between 2 and {max} are allowed")]
+    PolygonPoints {
+        /// Its vertices.
+        count: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// A coordinate, radius, pose or field of view that is NaN, infinite,
+    /// or negative where a size is meant.
+    #[error("{what} is {value}, not a finite number in range")]
+    OutOfRange {
+        /// Which number.
+        what: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// A frame with no pixels, or no data.
+    #[error("camera frame of {width}×{height} px with {len} bytes of data")]
+    EmptyFrame {
+        /// Pixels across.
+        width: u16,
+        /// Pixels down.
+        height: u16,
+        /// Bytes of data.
+        len: usize,
+    },
+}
+
+impl View {
+    /// Whether the message is within bounds (see [`InvalidView`]); the size
+    /// limit is the framing's, [`crate::MAX_VIEW_BYTES`].
+    pub fn validate(&self) -> Result<(), InvalidView> {
+        match self {
+            View::Frame(frame) => frame.validate(),
+            View::Scene(scene) => scene.validate(),
+        }
+    }
+}
+
+impl CameraFrame {
+    /// Whether the frame has pixels, data and a field of view in (0, 2π].
+    pub fn validate(&self) -> Result<(), InvalidView> {
+        if self.width == 0 || self.height == 0 || self.data.is_empty() {
+            return Err(InvalidView::EmptyFrame {
+                width: self.width,
+                height: self.height,
+                len: self.data.len(),
+            });
+        }
+        let fov = f64::from(self.fov_rad);
+        if !(fov > 0.0 && fov <= std::f64::consts::TAU) {
+            return Err(InvalidView::OutOfRange {
+                what: "field of view",
+                value: fov,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Scene {
+    /// Whether the scene has at most [`crate::MAX_OUTLINES`] outlines, each
+    /// polygon 2 to [`crate::MAX_OUTLINE_POINTS`] vertices (a wall is a
+    /// polygon of two), and only finite numbers.
+    pub fn validate(&self) -> Result<(), InvalidView> {
+        if self.obstacles.len() > crate::MAX_OUTLINES {
+            return Err(InvalidView::TooManyOutlines {
+                count: self.obstacles.len(),
+                max: crate::MAX_OUTLINES,
+            });
+        }
+        for value in self.truth {
+            finite("true pose", value)?;
+        }
+        self.obstacles.iter().try_for_each(Outline::validate)
+    }
+}
+
+impl Outline {
+    /// Whether the outline is within bounds (see [`Scene::validate`]).
+    pub fn validate(&self) -> Result<(), InvalidView> {
+        match self {
+            Outline::Circle { centre, radius } => {
+                centre.iter().try_for_each(|&v| finite("circle centre", f64::from(v)))?;
+                let r = f64::from(*radius);
+                if !(r.is_finite() && r >= 0.0) {
+                    return Err(InvalidView::OutOfRange {
+                        what: "circle radius",
+                        value: r,
+                    });
+                }
+                Ok(())
+            }
+            Outline::Polygon { points } => {
+                if !(2..=crate::MAX_OUTLINE_POINTS).contains(&points.len()) {
+                    return Err(InvalidView::PolygonPoints {
+                        count: points.len(),
+                        max: crate::MAX_OUTLINE_POINTS,
+                    });
+                }
+                points
+                    .iter()
+                    .flatten()
+                    .try_for_each(|&v| finite("polygon vertex", f64::from(v)))
+            }
+        }
+    }
+}
+
+fn finite(what: &'static str, value: f64) -> Result<(), InvalidView> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(InvalidView::OutOfRange { what, value })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{MAX_OUTLINE_POINTS, MAX_OUTLINES};
+
+    fn scene(obstacles: Vec<Outline>) -> Scene {
+        Scene {
+            t_us: 1,
+            truth: [0.0, 0.0, 0.0],
+            obstacles,
+        }
+    }
+
+    fn circle(radius: f32) -> Outline {
+        Outline::Circle {
+            centre: [1.0, 2.0],
+            radius,
+        }
+    }
+
+    fn polygon(n: usize) -> Outline {
+        Outline::Polygon {
+            points: (0..n).map(|i| [i as f32, 0.0]).collect(),
+        }
+    }
+
+    #[test]
+    fn scenes_within_bounds_pass_and_every_bound_is_checked() {
+        let full = scene(vec![polygon(MAX_OUTLINE_POINTS); MAX_OUTLINES]);
+        assert_eq!(full.validate(), Ok(()));
+        assert_eq!(scene(vec![polygon(2), circle(0.0)]).validate(), Ok(()));
+        let refused = [
+            scene(vec![circle(0.3); MAX_OUTLINES + 1]),
+            scene(vec![polygon(MAX_OUTLINE_POINTS + 1)]),
+            scene(vec![polygon(1)]),
+            scene(vec![circle(-0.1)]),
+            scene(vec![circle(f32::INFINITY)]),
+            scene(vec![Outline::Polygon {
+                points: vec![[0.0, 0.0], [f32::NAN, 1.0]],
+            }]),
+            Scene {
+                truth: [0.0, f64::NAN, 0.0],
+                ..scene(vec![])
+            },
+        ];
+        for s in refused {
+            assert!(View::Scene(s.clone()).validate().is_err(), "{s:?}");
+        }
+    }
+
+    #[test]
+    fn frames_need_pixels_data_and_a_field_of_view() {
+        let good = CameraFrame {
+            seq: 1,
+            taken_us: 2,
+            width: 160,
+            height: 96,
+            fov_rad: 1.05,
+            format: ImageFormat::Png,
+            data: vec![1],
+        };
+        assert_eq!(good.validate(), Ok(()));
+        for bad in [
+            CameraFrame {
+                width: 0,
+                ..good.clone()
+            },
+            CameraFrame {
+                data: vec![],
+                ..good.clone()
+            },
+            CameraFrame {
+                fov_rad: 0.0,
+                ..good.clone()
+            },
+            CameraFrame {
+                fov_rad: f32::NAN,
+                ..good.clone()
+            },
+            CameraFrame {
+                fov_rad: 7.0,
+                ..good.clone()
+            },
+        ] {
+            assert!(View::Frame(bad.clone()).validate().is_err(), "{bad:?}");
+        }
+    }
+}
