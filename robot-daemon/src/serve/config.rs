@@ -124,6 +124,18 @@ pub struct ServeConfig {
     /// Seed of the impairment's randomness [default: 1].
     #[arg(long)]
     pub netem_seed: Option<u64>,
+    /// Frames per second of the simulated forward camera, sent to every
+    /// session on its view stream; 0 turns it off (the scene is still
+    /// sent). Simulated backends only [default: 5].
+    #[arg(long)]
+    pub camera_hz: Option<f64>,
+    /// How old a camera frame is when it leaves (s): the video pipeline's
+    /// latency, on top of the network's [default: 0.2].
+    #[arg(long)]
+    pub camera_latency_s: Option<f64>,
+    /// The camera's full horizontal field of view (degrees) [default: 60].
+    #[arg(long)]
+    pub camera_fov_deg: Option<f64>,
 }
 
 /// The built-in scenario of `serve` and the demo.
@@ -239,7 +251,26 @@ pub struct ServeSettings {
     pub brake_decel_mps2: f64,
     /// The link impairment beneath QUIC, from this side (none by default).
     pub impairment: LinkImpairment,
+    /// The simulated forward camera; `None` when it is off or the base is real.
+    pub camera: Option<CameraSettings>,
 }
+
+/// The simulated forward camera, checked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraSettings {
+    /// Time between frames (s).
+    pub period_s: f64,
+    /// How old a frame is when it leaves (s).
+    pub latency_s: f64,
+    /// Full horizontal field of view (rad).
+    pub fov_rad: f64,
+}
+
+/// Most camera frames per second: more would be video, which this link
+/// does not carry.
+pub const MAX_CAMERA_HZ: f64 = 30.0;
+/// Longest camera latency (s): the frames in flight are kept in memory.
+pub const MAX_CAMERA_LATENCY_S: f64 = 5.0;
 
 impl ServeConfig {
     /// Reads a file.
@@ -286,6 +317,9 @@ impl ServeConfig {
             netem_up: flags.netem_up.or(self.netem_up),
             netem_down: flags.netem_down.or(self.netem_down),
             netem_seed: flags.netem_seed.or(self.netem_seed),
+            camera_hz: flags.camera_hz.or(self.camera_hz),
+            camera_latency_s: flags.camera_latency_s.or(self.camera_latency_s),
+            camera_fov_deg: flags.camera_fov_deg.or(self.camera_fov_deg),
         }
     }
 
@@ -412,6 +446,7 @@ impl ServeConfig {
                 ));
             }
         };
+        let camera = camera_settings(self.camera_hz, self.camera_latency_s, self.camera_fov_deg, &backend)?;
         let netem = |field, text: &Option<String>| {
             NetemSpec::load_optional(text.as_deref()).map_err(|e| invalid(field, e.to_string()))
         };
@@ -451,8 +486,62 @@ impl ServeConfig {
             feedback_period_s: 1.0 / feedback_hz,
             brake_decel_mps2,
             impairment,
+            camera,
         })
     }
+}
+
+/// The `camera_*` options, checked: `None` when the camera is off or the
+/// base is real. Given with a real base, they are refused: only the
+/// simulator has a world to render.
+fn camera_settings(
+    hz: Option<f64>,
+    latency_s: Option<f64>,
+    fov_deg: Option<f64>,
+    backend: &BackendChoice,
+) -> Result<Option<CameraSettings>, ConfigError> {
+    let invalid = |field, why: String| ConfigError::Invalid { field, why };
+    if !backend.is_simulated() {
+        let given = [
+            ("camera_hz", hz.is_some_and(|hz| hz != 0.0)),
+            ("camera_latency_s", latency_s.is_some()),
+            ("camera_fov_deg", fov_deg.is_some()),
+        ];
+        if let Some((field, _)) = given.iter().find(|(_, set)| *set) {
+            return Err(invalid(
+                field,
+                "the camera renders the simulator's world: only `backend = \"sim\"` and `\"sim-can\"` have one".into(),
+            ));
+        }
+        return Ok(None);
+    }
+    let hz = hz.unwrap_or(5.0);
+    if !(hz.is_finite() && (0.0..=MAX_CAMERA_HZ).contains(&hz)) {
+        return Err(invalid(
+            "camera_hz",
+            format!("{hz} must be between 0 (off) and {MAX_CAMERA_HZ} frames per second"),
+        ));
+    }
+    let latency_s = latency_s.unwrap_or(0.2);
+    if !(latency_s.is_finite() && (0.0..=MAX_CAMERA_LATENCY_S).contains(&latency_s)) {
+        return Err(invalid(
+            "camera_latency_s",
+            format!("{latency_s} s must be between 0 and {MAX_CAMERA_LATENCY_S} s"),
+        ));
+    }
+    let fov_deg = fov_deg.unwrap_or(60.0);
+    let fov_rad = fov_deg.to_radians();
+    if !(fov_rad > 0.0 && fov_rad <= sim_robot::camera::MAX_FOV_RAD) {
+        return Err(invalid(
+            "camera_fov_deg",
+            format!("{fov_deg}° must be above 0° and at most 170°"),
+        ));
+    }
+    Ok((hz > 0.0).then(|| CameraSettings {
+        period_s: 1.0 / hz,
+        latency_s,
+        fov_rad,
+    }))
 }
 
 /// The `can_*` options, checked.
@@ -567,6 +656,90 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("max_speed_mps"), "{e}");
+    }
+
+    #[test]
+    fn the_camera_defaults_to_5_hz_200_ms_60_degrees_and_is_checked() {
+        let c = ServeConfig::default().settle().unwrap().camera.unwrap();
+        assert!((c.period_s - 0.2).abs() < 1e-12 && c.latency_s == 0.2);
+        assert!((c.fov_rad - 60f64.to_radians()).abs() < 1e-12);
+        let file: ServeConfig = toml::from_str("camera_hz = 2\ncamera_latency_s = 0.5\ncamera_fov_deg = 40\n").unwrap();
+        let c = file.settle().unwrap().camera.unwrap();
+        assert_eq!((c.period_s, c.latency_s), (0.5, 0.5));
+        let off = ServeConfig {
+            camera_hz: Some(0.0),
+            ..Default::default()
+        };
+        assert_eq!(off.settle().unwrap().camera, None);
+        for (config, field) in [
+            (
+                ServeConfig {
+                    camera_hz: Some(-1.0),
+                    ..Default::default()
+                },
+                "camera_hz",
+            ),
+            (
+                ServeConfig {
+                    camera_hz: Some(f64::NAN),
+                    ..Default::default()
+                },
+                "camera_hz",
+            ),
+            (
+                ServeConfig {
+                    camera_hz: Some(100.0),
+                    ..Default::default()
+                },
+                "camera_hz",
+            ),
+            (
+                ServeConfig {
+                    camera_latency_s: Some(-0.1),
+                    ..Default::default()
+                },
+                "camera_latency_s",
+            ),
+            (
+                ServeConfig {
+                    camera_fov_deg: Some(0.0),
+                    ..Default::default()
+                },
+                "camera_fov_deg",
+            ),
+            (
+                ServeConfig {
+                    camera_fov_deg: Some(180.0),
+                    ..Default::default()
+                },
+                "camera_fov_deg",
+            ),
+        ] {
+            let e = config.settle().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_real_base_has_no_camera_and_refuses_its_settings() {
+        let can = || ServeConfig {
+            backend: Some("can".into()),
+            ..Default::default()
+        };
+        assert_eq!(can().settle().unwrap().camera, None);
+        let off = ServeConfig {
+            camera_hz: Some(0.0),
+            ..can()
+        };
+        assert_eq!(off.settle().unwrap().camera, None);
+        let e = ServeConfig {
+            camera_fov_deg: Some(40.0),
+            ..can()
+        }
+        .settle()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("camera_fov_deg") && e.contains("sim"), "{e}");
     }
 
     #[test]

@@ -4,6 +4,7 @@
 pub mod config;
 pub mod control;
 pub mod net;
+pub mod view;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -20,6 +21,7 @@ use crate::core::supervisor::{Supervisor, SupervisorConfig, SupervisorError};
 use config::{BackendChoice, ServeSettings};
 use control::{Clock, Inbound, LoopReport, Telemetry};
 use net::{NetCounters, Shared};
+use view::ViewFeed;
 
 /// Command datagrams the loop's inbox holds before the network side drops
 /// them (a newer command is always on its way).
@@ -42,6 +44,9 @@ pub enum StartError {
     /// The loop thread could not be spawned.
     #[error("cannot start the control loop thread: {0}")]
     Thread(std::io::Error),
+    /// The camera's thread could not be spawned.
+    #[error("cannot start the camera thread: {0}")]
+    ViewThread(std::io::Error),
     /// The CAN interface cannot be opened.
     #[error(transparent)]
     CanOpen(#[from] crate::can::socket::OpenError),
@@ -64,6 +69,11 @@ pub struct RobotHandle {
     /// The link impairment's counts, when `--netem-up`/`--netem-down`
     /// impair this robot's link.
     pub impairment: Option<ImpairmentHandle>,
+    /// The robot's clock, on which telemetry and view messages are stamped.
+    pub clock: Clock,
+    /// The camera frames and scenes as they leave, and their counts; `None`
+    /// with a real base.
+    pub view: Option<ViewFeed>,
     endpoint: quinn::Endpoint,
     events: tokio::sync::mpsc::Sender<Inbound>,
     control: std::thread::JoinHandle<LoopReport>,
@@ -152,13 +162,20 @@ pub fn start(
         truth: backend.truth(),
         base: backend.health(),
     });
+    // The simulator's world on the view stream, rendered on a thread of its own.
+    let view = match settings.backend.scenario() {
+        Some(scenario) => Some(
+            view::start(scenario.world(), settings.camera, telemetry.clone(), clock).map_err(StartError::ViewThread)?,
+        ),
+        None => None,
+    };
     tracing::info!(backend = %backend.describe(), method = %settings.method, profile = settings.profile.name, "robot daemon starting");
     let control = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || control::run(supervisor, backend, inboxes, clock, telemetry_tx))
         .map_err(StartError::Thread)?;
 
-    let shared = Shared::new(datagrams, events.clone(), clock, net.clone());
+    let shared = Shared::new(datagrams, events.clone(), clock, net.clone()).with_view(view.clone());
     if settings.listen.is_some() {
         tokio::spawn(net::listen(endpoint.clone(), shared.clone()));
     }
@@ -170,6 +187,8 @@ pub fn start(
         telemetry,
         net,
         impairment,
+        clock,
+        view,
         endpoint,
         events,
         control,
@@ -232,6 +251,9 @@ impl RobotHandle {
         tokio::time::sleep(Duration::from_millis(50)).await;
         self.endpoint.close(0u32.into(), b"robot daemon shutting down");
         let _ = tokio::time::timeout(CLOSE_GRACE, self.endpoint.wait_idle()).await;
+        if let Some(view) = &self.view {
+            tracing::info!(report = ?view.counters.report(), "view stream");
+        }
         if let Some(impairment) = &self.impairment {
             // Egress is down, ingress up, on the robot.
             let s = impairment.stats();

@@ -46,6 +46,8 @@ pub struct Shared {
     pub clock: Clock,
     /// Connections refused in the TLS handshake, and dropped datagrams.
     pub counters: Arc<NetCounters>,
+    /// What each session's view stream sends, when there is a simulator.
+    pub view: Option<super::view::ViewFeed>,
     ids: Arc<(RandomState, AtomicU64)>,
 }
 
@@ -72,8 +74,14 @@ impl Shared {
             events,
             clock,
             counters,
+            view: None,
             ids: Arc::new((RandomState::new(), AtomicU64::new(0))),
         }
+    }
+
+    /// This with every session sent `view` on a view stream.
+    pub fn with_view(self, view: Option<super::view::ViewFeed>) -> Shared {
+        Shared { view, ..self }
     }
 
     fn next_session(&self) -> SessionId {
@@ -209,6 +217,10 @@ async fn session_inner(connection: quinn::Connection, shared: Shared, session: S
     tracing::info!(%remote, client = %client_name, certificate = %certified, %role, "session open");
 
     let datagrams = tokio::spawn(read_datagrams(connection.clone(), shared.clone(), session, role));
+    // It ends by itself once the connection closes.
+    if let Some(feed) = shared.view.clone() {
+        tokio::spawn(super::view::serve_session(connection.clone(), feed).in_current_span());
+    }
     let why = control(send, recv, &shared, session).await;
     datagrams.abort();
     shared.event(Inbound::Leave { session }).await;
