@@ -151,6 +151,7 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         status_line: options.status_line,
         time_limit_s: options.time_limit_s,
         delay_shaping: None,
+        view: crate::view::SharedView::default(),
     })
     .await;
     let truth = robot.telemetry.borrow().truth;

@@ -13,10 +13,10 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use teleop_protocol::codec;
+use teleop_protocol::codec::{self, DecodeError};
 use teleop_protocol::netem::{ImpairmentHandle, LinkImpairment};
 use teleop_protocol::operator_to_robot::{self as up, Hello, Ping};
-use teleop_protocol::quic::{Identity, TlsError, read_message, write_message};
+use teleop_protocol::quic::{Identity, StreamError, TlsError, read_message, read_view, write_message};
 use teleop_protocol::robot_to_operator::{self as down, Reject, Status, Welcome};
 use teleop_protocol::{MAX_DATAGRAM_BYTES, Role, WIRE_VERSION};
 use tokio::sync::mpsc;
@@ -26,6 +26,7 @@ use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
+use crate::view::SharedView;
 use teleop_protocol::micros;
 
 /// Who dials whom. The roles in the session do not depend on it.
@@ -67,6 +68,9 @@ pub struct DriveOptions {
     pub time_limit_s: Option<f64>,
     /// The delay-aware remedy, if on.
     pub delay_shaping: Option<DelayShaping>,
+    /// Where the robot's view stream (camera frames, the simulator's
+    /// scene) goes: keep a clone to show it.
+    pub view: SharedView,
 }
 
 /// A session could not be held.
@@ -273,6 +277,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
     ));
 
     let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
+    let viewer = tokio::spawn(read_view_stream(connection.clone(), options.view.clone(), clock).in_current_span());
     // Unbounded: only the operator's own key presses and pings feed it.
     let (control_tx, control_rx) = mpsc::unbounded_channel();
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
@@ -313,6 +318,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
     // Let the last feedback and control messages arrive.
     tokio::time::sleep(Duration::from_millis(100)).await;
     reader.abort();
+    viewer.abort();
     listener.abort();
     let _ = writer.await;
     connection.close(0u32.into(), b"operator done");
@@ -433,6 +439,47 @@ async fn read_feedback(connection: quinn::Connection, link: Arc<Mutex<Link>>, cl
             Err(e) => {
                 tracing::debug!(error = %e, "undecodable datagram from the robot");
                 lock(&link).on_undecodable();
+            }
+        }
+    }
+}
+
+/// Reads the robot's view stream into `view` until it or the connection
+/// ends: each frame and scene with its arrival on the session clock.
+/// Messages that do not decode or are out of bounds are counted in
+/// `refused` and skipped; one whose length is over the limit ends the
+/// stream, whose framing is then lost.
+async fn read_view_stream(connection: quinn::Connection, view: SharedView, clock: Instant) {
+    let mut recv = match connection.accept_uni().await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::debug!(error = %e, "no view stream");
+            return;
+        }
+    };
+    loop {
+        let message = read_view(&mut recv).await;
+        let now_s = clock.elapsed().as_secs_f64();
+        match message {
+            Ok(Some(down::View::Frame(frame))) => {
+                let mut v = view.lock();
+                v.frames += 1;
+                v.frame = Some((frame, now_s));
+            }
+            Ok(Some(down::View::Scene(scene))) => view.lock().scene = Some((scene, now_s)),
+            Ok(None) => return,
+            Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
+                view.lock().refused += 1;
+                tracing::warn!(len, max, "view message over the limit; the view stream is lost");
+                return;
+            }
+            Err(e @ (StreamError::Decode(_) | StreamError::Invalid(_))) => {
+                view.lock().refused += 1;
+                tracing::debug!(error = %e, "view message refused");
+            }
+            Err(e) => {
+                tracing::debug!(error = %e, "view stream ended");
+                return;
             }
         }
     }

@@ -262,6 +262,7 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             status_line: !args.quiet,
             time_limit_s: settings.time_limit_s,
             delay_shaping: settings.delay_shaping,
+            view: operator_station::view::SharedView::default(),
         },
         impairment,
     )
