@@ -22,6 +22,8 @@ use crate::drive::{Dial, DriveError, DriveOptions, drive};
 use crate::haptics::TerminalIndicator;
 use crate::input::{self, InputError};
 use crate::link::{DriveReport, HapticConfig};
+use crate::view::SharedView;
+use crate::web::Dashboard;
 
 /// What to run.
 pub struct DemoOptions {
@@ -37,6 +39,8 @@ pub struct DemoOptions {
     pub devices: DeviceConfigs,
     /// Set (by Ctrl-C) to end the session as the input's quit would.
     pub interrupt: Option<Arc<AtomicBool>>,
+    /// Serve the dashboard here (`--ui web`); `None`: no dashboard.
+    pub web_listen: Option<SocketAddr>,
 }
 
 /// What a demo run leaves behind.
@@ -75,6 +79,9 @@ pub enum DemoError {
     /// The session.
     #[error(transparent)]
     Drive(#[from] DriveError),
+    /// The dashboard.
+    #[error(transparent)]
+    Web(#[from] crate::web::WebError),
     /// The robot's loop thread died.
     #[error("the robot's control loop panicked")]
     LoopPanicked,
@@ -111,12 +118,20 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         })?
         .clone();
     // A device is opened before anything else starts, so that its errors come first.
-    let opened = input::open_with_haptics(&options.input, Some(&scenario), &options.devices)?;
+    let dashboard = options.web_listen.map(|_| Dashboard::new());
+    let opened = crate::web::input::open(&options.input, dashboard.as_ref(), |spec| {
+        input::open_with_haptics(spec, Some(&scenario), &options.devices)
+    })?;
     let source: Box<dyn input::InputSource> = match options.interrupt {
         Some(flag) => Box::new(input::Interruptible::new(opened.input, flag)),
         None => opened.input,
     };
     let haptic = opened.haptic.unwrap_or_else(|| Box::new(TerminalIndicator::default()));
+
+    let _server = match (options.web_listen, &dashboard) {
+        (Some(addr), Some(d)) => Some(crate::web::start(addr, d.clone()).await?),
+        _ => None,
+    };
 
     let ca = Authority::new("teleop demo CA")?;
     let identity = |name: &str| Identity::issued(&ca, name).map_err(|e| DemoError::Identity(e.to_string()));
@@ -151,6 +166,8 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         status_line: options.status_line,
         time_limit_s: options.time_limit_s,
         delay_shaping: None,
+        view: SharedView::default(),
+        dashboard,
     })
     .await;
     let truth = robot.telemetry.borrow().truth;

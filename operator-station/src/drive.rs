@@ -26,6 +26,8 @@ use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
+use crate::view::SharedView;
+use crate::web::Dashboard;
 use teleop_protocol::micros;
 
 /// Who dials whom. The roles in the session do not depend on it.
@@ -67,6 +69,11 @@ pub struct DriveOptions {
     pub time_limit_s: Option<f64>,
     /// The delay-aware remedy, if on.
     pub delay_shaping: Option<DelayShaping>,
+    /// What the operator sees (camera, scene), from the view stream; pass
+    /// one you keep to show it.
+    pub view: SharedView,
+    /// The dashboard that shows the session (`--ui web`).
+    pub dashboard: Option<Dashboard>,
 }
 
 /// A session could not be held.
@@ -272,11 +279,16 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
         Link::new(welcome, options.haptics, now_s()).with_delay_shaping(options.delay_shaping),
     ));
 
+    let dashboard = options.dashboard.clone();
+    if let Some(d) = &dashboard {
+        d.attach(link.clone(), clock, options.view.clone());
+    }
+
     let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
     // Unbounded: only the operator's own key presses and pings feed it.
     let (control_tx, control_rx) = mpsc::unbounded_channel();
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
-    let listener = tokio::spawn(read_control(recv, link.clone(), clock).in_current_span());
+    let listener = tokio::spawn(read_control(recv, link.clone(), clock, dashboard.clone()).in_current_span());
 
     let gpp = {
         let (connection, link) = (connection.clone(), link.clone());
@@ -287,6 +299,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
             role,
             status_line,
             time_limit_s,
+            dashboard,
             ..
         } = options;
         std::thread::Builder::new().name("gpp".into()).spawn(move || {
@@ -301,6 +314,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
                 status_line,
                 time_limit_s,
                 clock,
+                dashboard,
             })
         })
     };
@@ -315,6 +329,9 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
     reader.abort();
     listener.abort();
     let _ = writer.await;
+    if let Some(d) = &dashboard {
+        d.detach();
+    }
     connection.close(0u32.into(), b"operator done");
     let report = lock(&link).report(now_s());
     tracing::info!(
@@ -336,6 +353,7 @@ struct GppLoop {
     status_line: bool,
     time_limit_s: Option<f64>,
     clock: Instant,
+    dashboard: Option<Dashboard>,
 }
 
 fn gpp_loop(mut g: GppLoop) {
@@ -379,6 +397,9 @@ fn gpp_loop(mut g: GppLoop) {
                 Action::ResetEStop => {
                     let _ = g.control.send(up::Control::ResetEStop);
                 }
+                Action::SetParams(params) => {
+                    let _ = g.control.send(up::Control::SetParams(params.clone()));
+                }
                 Action::Quit => quit = true,
             }
         }
@@ -390,6 +411,9 @@ fn gpp_loop(mut g: GppLoop) {
             if g.role == Role::Controller {
                 let command = link.command(now_s, &sample.stick);
                 send_command(&g.connection, command);
+            }
+            if let Some(d) = &g.dashboard {
+                d.on_period(&link, &torque, &sample.stick);
             }
             link.status(now_s)
         };
@@ -467,13 +491,28 @@ async fn write_control(
     let _ = send.finish();
 }
 
-async fn read_control(mut recv: quinn::RecvStream, link: Arc<Mutex<Link>>, clock: Instant) {
+async fn read_control(
+    mut recv: quinn::RecvStream,
+    link: Arc<Mutex<Link>>,
+    clock: Instant,
+    dashboard: Option<Dashboard>,
+) {
+    use crate::web::core::Answer;
+    let tell = |answer: Answer| {
+        if let Some(d) = &dashboard {
+            d.on_answer(answer);
+        }
+    };
     loop {
         match read_message::<down::Control>(&mut recv).await {
             Ok(Some(down::Control::Pong(pong))) => lock(&link).on_pong(clock.elapsed().as_secs_f64(), &pong),
-            Ok(Some(down::Control::Refused { reason })) => tracing::warn!(%reason, "the robot refused a request"),
+            Ok(Some(down::Control::Refused { reason })) => {
+                tracing::warn!(%reason, "the robot refused a request");
+                tell(Answer::Refused { reason });
+            }
             Ok(Some(down::Control::ParamsApplied { method, gains })) => {
-                tracing::info!(%method, ?gains, "parameters applied")
+                tracing::info!(%method, ?gains, "parameters applied");
+                tell(Answer::ParamsApplied { method, gains });
             }
             Ok(Some(other)) => tracing::warn!(message = ?other, "unexpected control message"),
             Ok(None) => return,

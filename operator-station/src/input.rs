@@ -28,6 +28,8 @@ pub enum Action {
     EStop,
     /// Release it.
     ResetEStop,
+    /// Change the avoidance method or gains (the dashboard's form).
+    SetParams(teleop_protocol::operator_to_robot::SetParams),
     /// End the session.
     Quit,
 }
@@ -72,10 +74,13 @@ pub trait InputSource: Send {
 pub enum InputError {
     /// Not one of the known forms.
     #[error(
-        "unknown input `{0}`: use `keyboard`, `evdev:NAME_OR_PATH`, `serial:PORT`, `script:FILE.csv`, `route:SCENARIO.toml` or \
-         `model:careful|steady|hasty:SCENARIO.toml`"
+        "unknown input `{0}`: use `keyboard`, `web`, `evdev:NAME_OR_PATH`, `serial:PORT`, `script:FILE.csv`, \
+         `route:SCENARIO.toml` or `model:careful|steady|hasty:SCENARIO.toml`"
     )]
     Unknown(String),
+    /// `--input web` is the dashboard's stick, and there is no dashboard.
+    #[error("`--input web` drives from the dashboard in the browser: add `--ui web` (it is off)")]
+    WebWithoutUi,
     /// A joystick or gamepad cannot be used.
     #[error(transparent)]
     Device(#[from] crate::devices::DeviceError),
@@ -376,6 +381,10 @@ pub fn open(spec: &str, scenario: Option<&Scenario>) -> Result<Box<dyn InputSour
     }
     if spec == "keyboard" {
         return Ok(Box::new(crate::keyboard::KeyboardInput::new()?));
+    }
+    if spec == "web" {
+        // With a dashboard, `crate::web::input::open` takes `web` first.
+        return Err(InputError::WebWithoutUi);
     }
     if let Some(path) = spec.strip_prefix("script:") {
         return Ok(Box::new(ScriptInput::load(Path::new(path))?));

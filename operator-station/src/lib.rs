@@ -5,7 +5,8 @@
 //! RTT, loss, the faded torque, the report). Glue: input sources
 //! ([`input`], [`keyboard`]), real devices with their motors ([`devices`]:
 //! evdev joysticks and gamepads, the seed's serial haptic joystick), the
-//! QUIC session ([`drive`]) and the in-process demo ([`demo`]).
+//! QUIC session ([`drive`]), the in-process demo ([`demo`]) and the
+//! operator's dashboard in a browser ([`web`]).
 
 pub mod config;
 pub mod delay;
@@ -18,3 +19,4 @@ pub mod input;
 pub mod keyboard;
 pub mod link;
 pub mod view;
+pub mod web;

@@ -218,6 +218,16 @@ impl Link {
         &self.welcome
     }
 
+    /// How the force becomes torque.
+    pub fn haptics(&self) -> HapticConfig {
+        self.haptics
+    }
+
+    /// The robot's clock at `now_s` on ours (s), once a pong gave the offset.
+    pub fn robot_time_s(&self, now_s: f64) -> Option<f64> {
+        self.clock().map(|c| now_s + c.robot_minus_operator_s)
+    }
+
     /// The GPP's gains.
     pub fn gpp(&self) -> GppGains {
         self.gpp

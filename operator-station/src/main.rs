@@ -1,5 +1,6 @@
 //! The `operator-station` command line.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -17,6 +18,8 @@ use operator_station::devices::serial;
 use operator_station::drive::{DriveOptions, drive_impaired};
 use operator_station::haptics::TerminalIndicator;
 use operator_station::input;
+use operator_station::view::SharedView;
+use operator_station::web::{self, Dashboard};
 use robot_daemon::serve::config::ServeConfig;
 use teleop_protocol::Role;
 use teleop_protocol::netem::NetemSpec;
@@ -89,7 +92,8 @@ struct DemoArgs {
     /// joystick), `route` (the scenario's route, no human),
     /// `model:careful|steady|hasty` (a simulated person with a narrow,
     /// delayed camera), `script:FILE.csv` (timed stick positions) or
-    /// `route:SCENARIO.toml`.
+    /// `route:SCENARIO.toml`, or `web` (the dashboard's keys and gamepad
+    /// alone; with `--ui web` any other input is merged with the dashboard).
     #[arg(long, default_value = "keyboard")]
     input: String,
     /// Scenario for the simulated robot [default: the built-in cluttered room].
@@ -118,6 +122,13 @@ struct DemoArgs {
     /// evdev:…` ([serial_joystick] with `--input serial:…`).
     #[arg(long)]
     joystick_config: Option<PathBuf>,
+    /// The operator's dashboard in a browser: `web` (at --web-listen) or `none`.
+    #[arg(long, default_value = "web", value_parser = ["web", "none"])]
+    ui: String,
+    /// Where the dashboard listens (port 0: any free one). Beyond loopback,
+    /// anyone who reaches it can drive the robot.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    web_listen: SocketAddr,
 }
 
 #[derive(clap::Args)]
@@ -133,6 +144,14 @@ struct DriveArgs {
     /// No live status line.
     #[arg(long)]
     quiet: bool,
+    /// The operator's dashboard in a browser: `web` (at --web-listen) or
+    /// `none`. With `web`, `--input web` drives from the dashboard alone.
+    #[arg(long, default_value = "none", value_parser = ["web", "none"])]
+    ui: String,
+    /// Where the dashboard listens (port 0: any free one). Beyond loopback,
+    /// anyone who reaches it can drive the robot.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    web_listen: SocketAddr,
 }
 
 fn main() -> ExitCode {
@@ -198,6 +217,7 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
         time_limit_s: args.time_limit,
         devices,
         interrupt: Some(interrupt_flag()),
+        web_listen: (args.ui == "web").then_some(args.web_listen),
     })
     .await?;
     let json = serde_json::to_string_pretty(&outcome)?;
@@ -231,7 +251,10 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     };
     let settings = file.overridden_by(args.flags).settle()?;
     // The input first: a missing joystick is said before any network setup.
-    let opened = input::open_with_haptics(&settings.input, None, &settings.devices)?;
+    let dashboard = (args.ui == "web").then(Dashboard::new);
+    let opened = web::input::open(&settings.input, dashboard.as_ref(), |spec| {
+        input::open_with_haptics(spec, None, &settings.devices)
+    })?;
     let source = Box::new(input::Interruptible::new(opened.input, interrupt_flag()));
     let haptic = opened.haptic.unwrap_or_else(|| Box::new(TerminalIndicator::default()));
     let identity = Identity::load(&settings.certs, &settings.name)?;
@@ -239,6 +262,10 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
         Role::Observer
     } else {
         Role::Controller
+    };
+    let _server = match &dashboard {
+        Some(d) => Some(web::start(args.web_listen, d.clone()).await?),
+        None => None,
     };
     let impairment = &settings.impairment;
     if !impairment.is_none() {
@@ -262,6 +289,8 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             status_line: !args.quiet,
             time_limit_s: settings.time_limit_s,
             delay_shaping: settings.delay_shaping,
+            view: SharedView::default(),
+            dashboard,
         },
         impairment,
     )

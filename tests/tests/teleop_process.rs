@@ -80,6 +80,8 @@ fn child_operator() -> anyhow::Result<()> {
             status_line: false,
             time_limit_s: Some(120.0),
             delay_shaping: None,
+            view: Default::default(),
+            dashboard: None,
         })
         .await?;
         Ok(())
