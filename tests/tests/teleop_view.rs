@@ -137,6 +137,7 @@ async fn drive_fills_the_shared_view_with_frames_and_the_scene() -> anyhow::Resu
         time_limit_s: Some(10.0),
         delay_shaping: None,
         view: view.clone(),
+        dashboard: None,
     })
     .await?;
     robot.shutdown().await.expect("loop ran");
