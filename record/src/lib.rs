@@ -163,6 +163,39 @@ impl SessionClock {
     }
 }
 
+/// A rate limiter for topics recorded at a fixed rate from a faster loop
+/// (link state at 10 Hz from a 100 Hz loop): due once per period on
+/// average, whatever the loop's jitter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Every {
+    period_s: f64,
+    next_s: Option<f64>,
+}
+
+impl Every {
+    /// Due every `period_s`, first at the first call.
+    pub fn new(period_s: f64) -> Every {
+        Every { period_s, next_s: None }
+    }
+
+    /// Whether a message is due at `now_s`; if so, the next one is one
+    /// period after this one was (or after now, when more than a period
+    /// behind: a stalled loop does not burst).
+    pub fn due(&mut self, now_s: f64) -> bool {
+        match self.next_s {
+            Some(next) if now_s < next => false,
+            Some(next) if now_s - next < self.period_s => {
+                self.next_s = Some(next + self.period_s);
+                true
+            }
+            _ => {
+                self.next_s = Some(now_s + self.period_s);
+                true
+            }
+        }
+    }
+}
+
 /// A handle on a recording; clones share it. Every method is safe to call
 /// from any thread, and only [`Recorder::channel`] and
 /// [`Recorder::finish`] may wait (for the queue to drain).
@@ -550,6 +583,19 @@ impl<W: Seek> Seek for Counted<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_keeps_its_rate_through_jitter_and_skips_after_a_stall() {
+        let mut every = Every::new(0.1);
+        // A 20 Hz loop ticking slightly early and late: 10 Hz on average.
+        let ticks: Vec<f64> = (0..40)
+            .map(|k| k as f64 * 0.05 + if k % 2 == 0 { -0.002 } else { 0.002 })
+            .collect();
+        let due = ticks.iter().filter(|&&t| every.due(t.max(0.0))).count();
+        assert!((19..=21).contains(&due), "{due}");
+        let mut every = Every::new(0.1);
+        assert!(every.due(0.0) && !every.due(0.05) && every.due(5.0) && !every.due(5.05) && every.due(5.1));
+    }
 
     #[test]
     fn log_times_map_session_seconds_and_split_into_foxglove_time() {

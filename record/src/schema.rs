@@ -95,7 +95,8 @@ pub fn nullable(schema: Value) -> Value {
 
 /// Whether `value` is what `schema` describes, in the subset the builders
 /// above write: types (one or a list), `anyOf`, required properties and no others,
-/// array items and lengths, integer minimums. The error names the path.
+/// array items and lengths, integer minimums; an object
+/// without `properties` takes any fields. The error names the path.
 pub fn conforms(schema: &Value, value: &Value) -> Result<(), String> {
     check(schema, value, "$")
 }
@@ -132,8 +133,10 @@ fn check(schema: &Value, value: &Value, at: &str) -> Result<(), String> {
     }
     match value {
         Value::Object(fields) => {
-            let empty = Map::new();
-            let properties = schema.get("properties").and_then(Value::as_object).unwrap_or(&empty);
+            // An object schema without properties is free-form.
+            let Some(properties) = schema.get("properties").and_then(Value::as_object) else {
+                return Ok(());
+            };
             for name in schema.get("required").and_then(Value::as_array).into_iter().flatten() {
                 let name = name.as_str().unwrap_or_default();
                 if !fields.contains_key(name) {
