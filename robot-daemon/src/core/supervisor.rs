@@ -26,7 +26,7 @@ use teleop_protocol::robot_to_operator::{
 use teleop_protocol::{MAX_RANGES, MAX_VECTORS, Role, WIRE_VERSION, micros};
 
 use super::avoidance::{self, UnknownMethod};
-use super::dap::{Dap, DapInput, OperatorCommand};
+use super::dap::{Dap, DapInput, DapOutput, OperatorCommand};
 use super::fault::BaseFault;
 use super::gains::GainChangeError;
 use super::guard::{ApproachGuard, SpeedEnvelope};
@@ -170,6 +170,22 @@ pub struct Tick {
     pub first_applied_at_s: Option<f64>,
     /// Why the robot is braking, if it is.
     pub stop: Option<StopReason>,
+    /// A DAP cycle ran this period: [`Supervisor::last_plan`] is new.
+    pub planned: bool,
+}
+
+/// The newest DAP cycle with the state it planned from, kept for the
+/// recorder (it costs no copy: the cycle's output is kept instead of dropped).
+#[derive(Debug, Clone)]
+pub struct PlannedCycle {
+    /// When it ran (s, robot clock).
+    pub at_s: f64,
+    /// The robot's pose it planned from.
+    pub pose: Isometry2<f64>,
+    /// ẋ_s it planned from, world frame.
+    pub velocity: Vector2<f64>,
+    /// What it decided.
+    pub output: DapOutput,
 }
 
 /// A command that passed the gate, with when it arrived.
@@ -226,6 +242,7 @@ pub struct Supervisor {
     last_stop: Option<StopReason>,
     sonar_stale: bool,
     base_fault: Option<BaseFault>,
+    last_plan: Option<PlannedCycle>,
 }
 
 impl Supervisor {
@@ -287,6 +304,7 @@ impl Supervisor {
             last_stop: Some(StopReason::NoController),
             sonar_stale: true,
             base_fault: None,
+            last_plan: None,
             config,
         })
     }
@@ -507,11 +525,12 @@ impl Supervisor {
             && self
                 .last_dap_s
                 .is_none_or(|last| now_s - last >= p.dap_period_s - p.servo_period_s / 2.0);
-        if dap_due && !self.sonar_stale {
+        let planned = dap_due && !self.sonar_stale;
+        if planned {
             self.planned_scan_s = self.scan.as_ref().map(|s| s.taken_at_s);
             let dap_dt = self.last_dap_s.map_or(p.dap_period_s, |last| now_s - last);
             self.last_dap_s = Some(now_s);
-            self.plan(command, dap_dt);
+            self.plan(command, now_s, dap_dt);
         } else if self.sonar_stale {
             self.force = Vector2::zeros();
             self.vectors.clear();
@@ -544,7 +563,13 @@ impl Supervisor {
             drive,
             first_applied_at_s,
             stop,
+            planned,
         }
+    }
+
+    /// The newest DAP cycle, if one has run.
+    pub fn last_plan(&self) -> Option<&PlannedCycle> {
+        self.last_plan.as_ref()
     }
 
     /// The feedback as of `now_s`, with `seq` 0: the glue numbers it per session.
@@ -623,12 +648,13 @@ impl Supervisor {
         self.dynamics = attraction_dynamics(gains, position, &r).plus(drive, damping);
     }
 
-    fn plan(&mut self, command: OperatorCommand, dt: f64) {
+    fn plan(&mut self, command: OperatorCommand, now_s: f64, dt: f64) {
         // `plan` runs only with a fresh scan.
         let Some(scan) = self.scan.as_ref() else { return };
+        let velocity = self.servo.velocity();
         let out = self.dap.step(&DapInput {
             pose: self.pose,
-            velocity: self.servo.velocity(),
+            velocity,
             command,
             ranges: &scan.ranges,
             dt,
@@ -654,6 +680,12 @@ impl Supervisor {
             .take(MAX_VECTORS)
             .map(|v| [v.x as f32, v.y as f32])
             .collect();
+        self.last_plan = Some(PlannedCycle {
+            at_s: now_s,
+            pose: self.pose,
+            velocity,
+            output: out,
+        });
     }
 
     fn welcome(&self, session: SessionId, role: Role) -> Welcome {

@@ -124,6 +124,11 @@ pub struct ServeConfig {
     /// Seed of the impairment's randomness [default: 1].
     #[arg(long)]
     pub netem_seed: Option<u64>,
+    /// Record the session to this MCAP file (replaced if it exists):
+    /// commands, feedback, the DAP's internals, pose, sonar, link state.
+    /// A full disk stops the recording, never the robot [default: none].
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// The built-in scenario of `serve` and the demo.
@@ -239,6 +244,8 @@ pub struct ServeSettings {
     pub brake_decel_mps2: f64,
     /// The link impairment beneath QUIC, from this side (none by default).
     pub impairment: LinkImpairment,
+    /// Where to record the session, if anywhere.
+    pub record: Option<PathBuf>,
 }
 
 impl ServeConfig {
@@ -286,6 +293,7 @@ impl ServeConfig {
             netem_up: flags.netem_up.or(self.netem_up),
             netem_down: flags.netem_down.or(self.netem_down),
             netem_seed: flags.netem_seed.or(self.netem_seed),
+            record: flags.record.or(self.record),
         }
     }
 
@@ -451,6 +459,7 @@ impl ServeConfig {
             feedback_period_s: 1.0 / feedback_hz,
             brake_decel_mps2,
             impairment,
+            record: self.record,
         })
     }
 }
@@ -581,5 +590,30 @@ mod tests {
         assert_eq!(i.ingress, "delay 10ms".parse().unwrap());
         assert_eq!(i.egress, "delay 30ms".parse().unwrap());
         assert_eq!(i.seed, 9);
+    }
+
+    #[test]
+    fn the_deploy_record_example_parses_and_settles_when_uncommented() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/robot.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let uncommented: String = text
+            .lines()
+            .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("record = ")).unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let config: ServeConfig = toml::from_str(&uncommented).unwrap();
+        let flags = ServeConfig {
+            record: Some("flag.mcap".into()),
+            ..Default::default()
+        };
+        assert_eq!(
+            config.clone().settle().unwrap().record,
+            Some(PathBuf::from("/var/lib/teleop/robot.mcap"))
+        );
+        assert_eq!(
+            config.overridden_by(flags).settle().unwrap().record,
+            Some("flag.mcap".into())
+        );
+        assert_eq!(ServeConfig::default().settle().unwrap().record, None);
     }
 }

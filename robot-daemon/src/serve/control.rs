@@ -19,11 +19,13 @@ use teleop_protocol::codec;
 use teleop_protocol::operator_to_robot::{Command, SetParams};
 use teleop_protocol::robot_to_operator::{self as down, Feedback, Reject, Welcome};
 use teleop_protocol::{MAX_DATAGRAM_BYTES, Role};
+use teleop_record::RecordStats;
 use tokio::sync::{oneshot, watch};
 
 use crate::backend::{Backend, BaseHealth};
 use crate::core::session::SessionId;
 use crate::core::supervisor::{StopReason, Supervisor};
+use crate::serve::record::{LoopRecorder, LoopState};
 
 /// The robot's clock: seconds since the daemon started. Every timestamp on
 /// the robot side (arrivals, scans, feedback) is on it.
@@ -145,6 +147,8 @@ pub struct LoopReport {
     /// The base's faults and counters at the end, when the backend watches
     /// them (CAN).
     pub base: Option<BaseHealth>,
+    /// The recording's final counts, with `--record`.
+    pub record: Option<RecordStats>,
 }
 
 /// Three points of a latency distribution.
@@ -196,13 +200,15 @@ pub struct Inboxes {
 }
 
 /// Runs the loop until a [`Inbound::Shutdown`] has brought the robot to rest
-/// (or the event inbox's senders are all gone), then halts the base.
+/// (or the event inbox's senders are all gone), then halts the base and
+/// finishes the recording, if there is one.
 pub fn run(
     mut supervisor: Supervisor,
     mut backend: Box<dyn Backend>,
     mut inboxes: Inboxes,
     clock: Clock,
     telemetry: watch::Sender<Telemetry>,
+    mut record: Option<LoopRecorder>,
 ) -> LoopReport {
     let period = supervisor.config().profile.servo_period_s;
     let feedback_every = (supervisor.config().feedback_period_s / period).round().max(1.0) as u64;
@@ -251,7 +257,7 @@ pub fn run(
                     break;
                 }
             } else {
-                handle(&mut supervisor, &mut peers, message);
+                handle(&mut supervisor, &mut peers, message, record.as_ref(), now_s);
             }
         }
         supervisor.edge_counts(
@@ -261,6 +267,9 @@ pub fn run(
 
         let sensors = backend.sense(now_s);
         let step = supervisor.tick(now_s, &sensors);
+        if let Some(record) = record.as_mut() {
+            record.scan(now_s, sensors.scan);
+        }
         backend.actuate(&step.drive, now_s);
         if let Some(arrived) = step.first_applied_at_s {
             let _ = to_wheels.record(((now_s - arrived) * 1e6).max(1.0) as u64);
@@ -268,15 +277,30 @@ pub fn run(
 
         let feedback = supervisor.feedback(now_s);
         let finished = shutdown_at.is_some_and(|t| supervisor.is_still() || now_s - t > SHUTDOWN_BRAKE_LIMIT_S);
-        if tick.is_multiple_of(feedback_every) || finished {
+        let feedback_due = tick.is_multiple_of(feedback_every) || finished;
+        if feedback_due {
             send_feedback(&mut peers, &feedback, &mut sent, &mut failed);
+        }
+        let (truth, base) = (backend.truth(), backend.health());
+        if let Some(record) = record.as_mut() {
+            record.tick(&LoopState {
+                now_s,
+                planned: supervisor.last_plan().filter(|_| step.planned),
+                feedback: feedback_due.then_some(&feedback),
+                truth,
+                counters: feedback.counters,
+                controller: feedback.status.has(down::Status::CONTROLLED),
+                sessions: peers.len(),
+                stop: step.stop,
+                base: base.as_ref(),
+            });
         }
         telemetry.send_replace(Telemetry {
             t_s: now_s,
             feedback,
             stop: step.stop,
-            truth: backend.truth(),
-            base: backend.health(),
+            truth,
+            base,
         });
         tick += 1;
         if finished {
@@ -288,6 +312,11 @@ pub fn run(
     if let Some(b) = &base {
         tracing::info!(faults = ?b.faults, counters = ?b.counters, "CAN base at the end");
     }
+    let record = record.map(|r| {
+        let stats = r.finish();
+        tracing::info!(%stats, "recording finished");
+        stats
+    });
     LoopReport {
         ticks: tick,
         overruns: supervisor.counters().overruns,
@@ -297,10 +326,17 @@ pub fn run(
         feedback_failed: failed,
         counters: supervisor.counters(),
         base,
+        record,
     }
 }
 
-fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, message: Inbound) {
+fn handle(
+    supervisor: &mut Supervisor,
+    peers: &mut HashMap<SessionId, Peer>,
+    message: Inbound,
+    record: Option<&LoopRecorder>,
+    now_s: f64,
+) {
     match message {
         Inbound::Join {
             session,
@@ -329,8 +365,12 @@ fn handle(supervisor: &mut Supervisor, peers: &mut HashMap<SessionId, Peer>, mes
             command,
             arrived_s,
         } => {
-            if let Err(why) = supervisor.command(session, &command, arrived_s) {
+            let result = supervisor.command(session, &command, arrived_s);
+            if let Err(why) = &result {
                 tracing::debug!(session = %hex(session), %why, "command refused");
+            }
+            if let Some(record) = record {
+                record.command(now_s, session, &command, arrived_s, result.as_ref().err());
             }
         }
         Inbound::Undecodable => supervisor.undecodable(),

@@ -4,6 +4,7 @@
 pub mod config;
 pub mod control;
 pub mod net;
+pub mod record;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -12,6 +13,7 @@ use std::time::Duration;
 
 use teleop_protocol::netem::{ImpairmentHandle, NetemSpec};
 use teleop_protocol::quic::{Identity, TlsError};
+use teleop_record::{RecordError, RecordOptions, Recorder};
 use tokio::sync::watch;
 
 use crate::backend::{Backend, SimBackend};
@@ -51,6 +53,9 @@ pub enum StartError {
     /// The simulated CAN base.
     #[error(transparent)]
     SimCan(#[from] crate::can::sim::SimCanError),
+    /// The recording cannot start.
+    #[error(transparent)]
+    Record(#[from] RecordError),
 }
 
 /// A running daemon.
@@ -64,6 +69,10 @@ pub struct RobotHandle {
     /// The link impairment's counts, when `--netem-up`/`--netem-down`
     /// impair this robot's link.
     pub impairment: Option<ImpairmentHandle>,
+    /// The robot's topics on the recording, with `--record` (or a
+    /// recorder given to [`start_recording`]): for tasks that record
+    /// besides the loop (camera frames, scenes), and its live status.
+    pub recording: Option<record::RobotRecorder>,
     endpoint: quinn::Endpoint,
     events: tokio::sync::mpsc::Sender<Inbound>,
     control: std::thread::JoinHandle<LoopReport>,
@@ -95,11 +104,28 @@ pub fn backend(settings: &ServeSettings) -> Result<Box<dyn Backend>, StartError>
     }
 }
 
-/// Starts the loop and the network with `identity`; call inside tokio.
+/// Starts the loop and the network with `identity`, recording to
+/// `settings.record` if set; call inside tokio.
 pub fn start(
     settings: &ServeSettings,
     identity: &Identity,
     backend: Box<dyn Backend>,
+) -> Result<RobotHandle, StartError> {
+    let recorder = match &settings.record {
+        Some(path) => Some(Recorder::create(path, RecordOptions::default())?),
+        None => None,
+    };
+    start_recording(settings, identity, backend, recorder)
+}
+
+/// [`start`] recording the robot's topics on `recorder` (one the caller
+/// shares, as the demo does with the operator's), whatever
+/// `settings.record` says. The loop finishes the recording when it ends.
+pub fn start_recording(
+    settings: &ServeSettings,
+    identity: &Identity,
+    backend: Box<dyn Backend>,
+    recorder: Option<Recorder>,
 ) -> Result<RobotHandle, StartError> {
     let supervisor = Supervisor::new(SupervisorConfig {
         robot_name: settings.robot_name.clone(),
@@ -137,6 +163,11 @@ pub fn start(
     };
 
     let clock = Clock::start();
+    let recording = recorder.map(|r| record::RobotRecorder::new(&r, clock.now_s(), backend.layout()));
+    if let Some(r) = &recording {
+        tracing::info!(path = %r.recorder().status().path.display(), "recording the session");
+    }
+    let loop_record = recording.clone().map(record::LoopRecorder::new);
     let (datagrams, datagrams_rx) = sync_channel(INBOX_CAPACITY);
     let (events, events_rx) = tokio::sync::mpsc::channel(EVENT_CAPACITY);
     let net = Arc::new(NetCounters::default());
@@ -155,7 +186,7 @@ pub fn start(
     tracing::info!(backend = %backend.describe(), method = %settings.method, profile = settings.profile.name, "robot daemon starting");
     let control = std::thread::Builder::new()
         .name("control".into())
-        .spawn(move || control::run(supervisor, backend, inboxes, clock, telemetry_tx))
+        .spawn(move || control::run(supervisor, backend, inboxes, clock, telemetry_tx, loop_record))
         .map_err(StartError::Thread)?;
 
     let shared = Shared::new(datagrams, events.clone(), clock, net.clone());
@@ -170,6 +201,7 @@ pub fn start(
         telemetry,
         net,
         impairment,
+        recording,
         endpoint,
         events,
         control,
