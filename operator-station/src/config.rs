@@ -74,6 +74,10 @@ pub struct DriveConfig {
     /// Seed of the impairment's randomness [default: 1].
     #[arg(long)]
     pub netem_seed: Option<u64>,
+    /// Record the session to this MCAP file (replaced if it exists): see
+    /// `operator_station::record` for the topics [default: none].
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// The `[joystick]` table: axis map, calibration, deadman and force
     /// output of an `evdev:` input. File only, no flag.
     #[arg(skip)]
@@ -139,6 +143,8 @@ pub struct DriveSettings {
     /// Joystick axes, deadman and force output (`evdev:` inputs), and the
     /// serial joystick's settings (`serial:` inputs).
     pub devices: DeviceConfigs,
+    /// Where to record the session, if anywhere.
+    pub record: Option<PathBuf>,
 }
 
 impl DriveConfig {
@@ -173,6 +179,7 @@ impl DriveConfig {
             netem_up: flags.netem_up.or(self.netem_up),
             netem_down: flags.netem_down.or(self.netem_down),
             netem_seed: flags.netem_seed.or(self.netem_seed),
+            record: flags.record.or(self.record),
             joystick: flags.joystick.or(self.joystick),
             serial_joystick: flags.serial_joystick.or(self.serial_joystick),
         }
@@ -245,6 +252,7 @@ impl DriveConfig {
             impairment,
             delay_shaping: self.delay_shaping.unwrap_or(false).then(DelayShaping::default),
             devices: DeviceConfigs { joystick, serial },
+            record: self.record,
         })
     }
 }
@@ -328,5 +336,29 @@ mod tests {
         assert_eq!(i.seed, 4);
         let plain: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\n").unwrap();
         assert!(plain.settle().unwrap().impairment.is_none());
+    }
+
+    #[test]
+    fn the_deploy_record_example_parses_when_uncommented_and_the_flag_wins() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let uncommented: String = text
+            .lines()
+            .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("record = ")).unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let file: DriveConfig = toml::from_str(&uncommented).unwrap();
+        assert_eq!(
+            file.clone().settle().unwrap().record,
+            Some(PathBuf::from("/home/alice/teleop/session.mcap"))
+        );
+        let flags = DriveConfig {
+            record: Some("flag.mcap".into()),
+            ..DriveConfig::default()
+        };
+        assert_eq!(
+            file.overridden_by(flags).settle().unwrap().record,
+            Some("flag.mcap".into())
+        );
     }
 }

@@ -4,6 +4,7 @@
 //! the operator drives it over QUIC like any other robot.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -16,6 +17,7 @@ use sim_robot::scenario::Scenario;
 use teleop_protocol::Role;
 use teleop_protocol::certs::{Authority, CertError};
 use teleop_protocol::quic::Identity;
+use teleop_record::{RecordError, RecordOptions, RecordStats, Recorder};
 
 use crate::devices::DeviceConfigs;
 use crate::drive::{Dial, DriveError, DriveOptions, drive};
@@ -37,6 +39,8 @@ pub struct DemoOptions {
     pub devices: DeviceConfigs,
     /// Set (by Ctrl-C) to end the session as the input's quit would.
     pub interrupt: Option<Arc<AtomicBool>>,
+    /// Record both sides' topics to this one MCAP file.
+    pub record: Option<PathBuf>,
 }
 
 /// What a demo run leaves behind.
@@ -52,6 +56,8 @@ pub struct DemoOutcome {
     pub operator: DriveReport,
     /// The robot daemon's loop report.
     pub robot: LoopReport,
+    /// The recording's final counts, with `--record`.
+    pub record: Option<RecordStats>,
 }
 
 /// The demo could not run.
@@ -72,6 +78,9 @@ pub enum DemoError {
     /// The robot daemon.
     #[error(transparent)]
     Start(#[from] StartError),
+    /// The recording cannot start.
+    #[error(transparent)]
+    Record(#[from] RecordError),
     /// The session.
     #[error(transparent)]
     Drive(#[from] DriveError),
@@ -120,7 +129,18 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
 
     let ca = Authority::new("teleop demo CA")?;
     let identity = |name: &str| Identity::issued(&ca, name).map_err(|e| DemoError::Identity(e.to_string()));
-    let robot = serve::start(&settings, &identity(&settings.robot_name)?, serve::backend(&settings)?)?;
+    // One file for both sides: the robot's loop and the operator's
+    // session share the recorder.
+    let recorder = match &options.record {
+        Some(path) => Some(Recorder::create(path, RecordOptions::default())?),
+        None => None,
+    };
+    let robot = serve::start_recording(
+        &settings,
+        &identity(&settings.robot_name)?,
+        serve::backend(&settings)?,
+        recorder.clone(),
+    )?;
     let addr = robot
         .local_addr
         .ok_or_else(|| DemoError::Identity("robot has no address".into()))?;
@@ -151,10 +171,13 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         status_line: options.status_line,
         time_limit_s: options.time_limit_s,
         delay_shaping: None,
+        record: recorder.clone(),
     })
     .await;
     let truth = robot.telemetry.borrow().truth;
     let loop_report = robot.shutdown().await.ok_or(DemoError::LoopPanicked)?;
+    // The robot's loop has finished it; this gives its counts.
+    let record = recorder.map(|r| r.finish());
     let report = drove?;
 
     let goal = scenario
@@ -171,5 +194,6 @@ pub async fn run(options: DemoOptions) -> Result<DemoOutcome, DemoError> {
         distance_to_goal_m: distance,
         operator: report,
         robot: loop_report,
+        record,
     })
 }

@@ -26,6 +26,7 @@ use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
+use crate::record::{GppRecorder, OperatorRecorder};
 use teleop_protocol::micros;
 
 /// Who dials whom. The roles in the session do not depend on it.
@@ -67,6 +68,8 @@ pub struct DriveOptions {
     pub time_limit_s: Option<f64>,
     /// The delay-aware remedy, if on.
     pub delay_shaping: Option<DelayShaping>,
+    /// Record the operator's topics here (the caller finishes it).
+    pub record: Option<teleop_record::Recorder>,
 }
 
 /// A session could not be held.
@@ -272,7 +275,8 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
         Link::new(welcome, options.haptics, now_s()).with_delay_shaping(options.delay_shaping),
     ));
 
-    let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
+    let record = options.record.as_ref().map(|r| OperatorRecorder::new(r, now_s()));
+    let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock, record.clone()).in_current_span());
     // Unbounded: only the operator's own key presses and pings feed it.
     let (control_tx, control_rx) = mpsc::unbounded_channel();
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
@@ -301,6 +305,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
                 status_line,
                 time_limit_s,
                 clock,
+                record: record.map(GppRecorder::new),
             })
         })
     };
@@ -336,6 +341,7 @@ struct GppLoop {
     status_line: bool,
     time_limit_s: Option<f64>,
     clock: Instant,
+    record: Option<GppRecorder>,
 }
 
 fn gpp_loop(mut g: GppLoop) {
@@ -390,9 +396,16 @@ fn gpp_loop(mut g: GppLoop) {
             if g.role == Role::Controller {
                 let command = link.command(now_s, &sample.stick);
                 send_command(&g.connection, command);
+                if let Some(r) = &g.record {
+                    r.command(now_s, &command);
+                }
             }
             link.status(now_s)
         };
+        if let Some(r) = g.record.as_mut() {
+            let f_b = lock(&g.link).last_feedback().map_or([0.0; 2], |(f, _)| f.force);
+            r.period(now_s, &sample.stick, &torque, f_b, &status);
+        }
         if g.status_line && last_status.elapsed() >= STATUS_PERIOD {
             last_status = Instant::now();
             let _ = write!(stderr, "\r\x1b[K{}", status_line(&status, &torque, &sample.stick));
@@ -405,6 +418,9 @@ fn gpp_loop(mut g: GppLoop) {
             let now_s = g.clock.elapsed().as_secs_f64();
             let command = lock(&g.link).command(now_s, &Stick::default());
             send_command(&g.connection, command);
+            if let Some(r) = &g.record {
+                r.command(now_s, &command);
+            }
             std::thread::sleep(period);
         }
     }
@@ -425,11 +441,21 @@ fn send_command(connection: &quinn::Connection, command: up::Command) {
     }
 }
 
-async fn read_feedback(connection: quinn::Connection, link: Arc<Mutex<Link>>, clock: Instant) {
+async fn read_feedback(
+    connection: quinn::Connection,
+    link: Arc<Mutex<Link>>,
+    clock: Instant,
+    record: Option<OperatorRecorder>,
+) {
     while let Ok(bytes) = connection.read_datagram().await {
         let now_s = clock.elapsed().as_secs_f64();
         match codec::decode::<down::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
-            Ok(down::Datagram::Feedback(f)) => lock(&link).on_feedback(now_s, f),
+            Ok(down::Datagram::Feedback(f)) => {
+                if let Some(r) = &record {
+                    r.feedback(now_s, &f);
+                }
+                lock(&link).on_feedback(now_s, f)
+            }
             Err(e) => {
                 tracing::debug!(error = %e, "undecodable datagram from the robot");
                 lock(&link).on_undecodable();

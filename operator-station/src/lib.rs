@@ -17,4 +17,5 @@ pub mod haptics;
 pub mod input;
 pub mod keyboard;
 pub mod link;
+pub mod record;
 pub mod view;

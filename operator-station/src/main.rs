@@ -118,6 +118,9 @@ struct DemoArgs {
     /// evdev:…` ([serial_joystick] with `--input serial:…`).
     #[arg(long)]
     joystick_config: Option<PathBuf>,
+    /// Record both the robot's and the operator's topics to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -198,8 +201,12 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
         time_limit_s: args.time_limit,
         devices,
         interrupt: Some(interrupt_flag()),
+        record: args.record,
     })
     .await?;
+    if let Some(stats) = &outcome.record {
+        eprintln!("{stats}");
+    }
     let json = serde_json::to_string_pretty(&outcome)?;
     if let Some(path) = &args.report {
         std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?;
@@ -240,6 +247,10 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     } else {
         Role::Controller
     };
+    let recorder = match &settings.record {
+        Some(path) => Some(teleop_record::Recorder::create(path, Default::default())?),
+        None => None,
+    };
     let impairment = &settings.impairment;
     if !impairment.is_none() {
         let spec = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
@@ -262,10 +273,15 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             status_line: !args.quiet,
             time_limit_s: settings.time_limit_s,
             delay_shaping: settings.delay_shaping,
+            record: recorder.clone(),
         },
         impairment,
     )
     .await;
+    let record = recorder.map(|r| r.finish());
+    if let Some(stats) = &record {
+        eprintln!("{stats}");
+    }
     let stats = handle.map(|h| h.stats());
     if let Some(s) = &stats {
         // Egress is up, ingress down, on the operator station.
@@ -274,6 +290,9 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     let mut json = serde_json::to_value(report?)?;
     if let (Some(s), Some(fields)) = (stats, json.as_object_mut()) {
         fields.insert("impairment".into(), serde_json::to_value(s)?);
+    }
+    if let (Some(r), Some(fields)) = (record, json.as_object_mut()) {
+        fields.insert("record".into(), serde_json::to_value(r)?);
     }
     let json = serde_json::to_string_pretty(&json)?;
     match &args.report {

@@ -26,6 +26,7 @@ fn options(pki: &Pki, robot: &robot_daemon::serve::RobotHandle) -> anyhow::Resul
         status_line: false,
         time_limit_s: Some(60.0),
         delay_shaping: None,
+        record: None,
     })
 }
 

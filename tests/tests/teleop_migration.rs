@@ -51,6 +51,7 @@ async fn a_robot_that_dials_out_and_changes_address_mid_drive_keeps_its_session(
                 status_line: false,
                 time_limit_s: Some(60.0),
                 delay_shaping: None,
+                record: None,
             },
         )
         .await;

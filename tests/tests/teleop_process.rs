@@ -80,6 +80,7 @@ fn child_operator() -> anyhow::Result<()> {
             status_line: false,
             time_limit_s: Some(120.0),
             delay_shaping: None,
+            record: None,
         })
         .await?;
         Ok(())

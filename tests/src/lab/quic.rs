@@ -170,6 +170,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         status_line: false,
         time_limit_s: Some(spec.time_limit_s),
         delay_shaping: spec.delay_shaping(),
+        record: None,
     })
     .await
     .map_err(|e| err("drive", &e))?;
