@@ -26,6 +26,7 @@ use crate::delay::DelayShaping;
 use crate::haptics::HapticSink;
 use crate::input::{Action, InputSource, Stick};
 use crate::link::{DriveReport, HapticConfig, Link, LinkStatus, Torque};
+use crate::record::{GppRecorder, OperatorRecorder};
 use crate::view::SharedView;
 use crate::web::Dashboard;
 use teleop_protocol::micros;
@@ -74,6 +75,8 @@ pub struct DriveOptions {
     pub view: SharedView,
     /// The dashboard that shows the session (`--ui web`).
     pub dashboard: Option<Dashboard>,
+    /// Record the operator's topics here (the caller finishes it).
+    pub record: Option<teleop_record::Recorder>,
 }
 
 /// A session could not be held.
@@ -284,8 +287,11 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
         d.attach(link.clone(), clock, options.view.clone());
     }
 
-    let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock).in_current_span());
-    let viewer = tokio::spawn(read_view_stream(connection.clone(), options.view.clone(), clock).in_current_span());
+    let record = options.record.as_ref().map(|r| OperatorRecorder::new(r, now_s()));
+    let reader = tokio::spawn(read_feedback(connection.clone(), link.clone(), clock, record.clone()).in_current_span());
+    let viewer = tokio::spawn(
+        read_view_stream(connection.clone(), options.view.clone(), clock, record.clone()).in_current_span(),
+    );
     // Unbounded: only the operator's own key presses and pings feed it.
     let (control_tx, control_rx) = mpsc::unbounded_channel();
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
@@ -316,6 +322,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
                 time_limit_s,
                 clock,
                 dashboard,
+                record: record.map(GppRecorder::new),
             })
         })
     };
@@ -356,6 +363,7 @@ struct GppLoop {
     time_limit_s: Option<f64>,
     clock: Instant,
     dashboard: Option<Dashboard>,
+    record: Option<GppRecorder>,
 }
 
 fn gpp_loop(mut g: GppLoop) {
@@ -413,12 +421,19 @@ fn gpp_loop(mut g: GppLoop) {
             if g.role == Role::Controller {
                 let command = link.command(now_s, &sample.stick);
                 send_command(&g.connection, command);
+                if let Some(r) = &g.record {
+                    r.command(now_s, &command);
+                }
             }
             if let Some(d) = &g.dashboard {
                 d.on_period(&link, &torque, &sample.stick);
             }
             link.status(now_s)
         };
+        if let Some(r) = g.record.as_mut() {
+            let f_b = lock(&g.link).last_feedback().map_or([0.0; 2], |(f, _)| f.force);
+            r.period(now_s, &sample.stick, &torque, f_b, &status);
+        }
         if g.status_line && last_status.elapsed() >= STATUS_PERIOD {
             last_status = Instant::now();
             let _ = write!(stderr, "\r\x1b[K{}", status_line(&status, &torque, &sample.stick));
@@ -431,6 +446,9 @@ fn gpp_loop(mut g: GppLoop) {
             let now_s = g.clock.elapsed().as_secs_f64();
             let command = lock(&g.link).command(now_s, &Stick::default());
             send_command(&g.connection, command);
+            if let Some(r) = &g.record {
+                r.command(now_s, &command);
+            }
             std::thread::sleep(period);
         }
     }
@@ -451,11 +469,21 @@ fn send_command(connection: &quinn::Connection, command: up::Command) {
     }
 }
 
-async fn read_feedback(connection: quinn::Connection, link: Arc<Mutex<Link>>, clock: Instant) {
+async fn read_feedback(
+    connection: quinn::Connection,
+    link: Arc<Mutex<Link>>,
+    clock: Instant,
+    record: Option<OperatorRecorder>,
+) {
     while let Ok(bytes) = connection.read_datagram().await {
         let now_s = clock.elapsed().as_secs_f64();
         match codec::decode::<down::Datagram>(&bytes, MAX_DATAGRAM_BYTES) {
-            Ok(down::Datagram::Feedback(f)) => lock(&link).on_feedback(now_s, f),
+            Ok(down::Datagram::Feedback(f)) => {
+                if let Some(r) = &record {
+                    r.feedback(now_s, &f);
+                }
+                lock(&link).on_feedback(now_s, f)
+            }
             Err(e) => {
                 tracing::debug!(error = %e, "undecodable datagram from the robot");
                 lock(&link).on_undecodable();
@@ -469,7 +497,12 @@ async fn read_feedback(connection: quinn::Connection, link: Arc<Mutex<Link>>, cl
 /// Messages that do not decode or are out of bounds are counted in
 /// `refused` and skipped; one whose length is over the limit ends the
 /// stream, whose framing is then lost.
-async fn read_view_stream(connection: quinn::Connection, view: SharedView, clock: Instant) {
+async fn read_view_stream(
+    connection: quinn::Connection,
+    view: SharedView,
+    clock: Instant,
+    record: Option<OperatorRecorder>,
+) {
     let mut recv = match connection.accept_uni().await {
         Ok(r) => r,
         Err(e) => {
@@ -482,11 +515,19 @@ async fn read_view_stream(connection: quinn::Connection, view: SharedView, clock
         let now_s = clock.elapsed().as_secs_f64();
         match message {
             Ok(Some(down::View::Frame(frame))) => {
+                if let Some(r) = &record {
+                    r.camera(now_s, &frame);
+                }
                 let mut v = view.lock();
                 v.frames += 1;
                 v.frame = Some((frame, now_s));
             }
-            Ok(Some(down::View::Scene(scene))) => view.lock().scene = Some((scene, now_s)),
+            Ok(Some(down::View::Scene(scene))) => {
+                if let Some(r) = &record {
+                    r.scene(now_s, &scene);
+                }
+                view.lock().scene = Some((scene, now_s));
+            }
             Ok(None) => return,
             Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
                 view.lock().refused += 1;

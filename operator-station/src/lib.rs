@@ -18,6 +18,7 @@ pub mod haptics;
 pub mod input;
 pub mod keyboard;
 pub mod link;
+pub mod record;
 pub mod replay;
 pub mod view;
 pub mod web;

@@ -144,6 +144,9 @@ struct DemoArgs {
     /// anyone who reaches it can drive the robot.
     #[arg(long, default_value = "127.0.0.1:8080")]
     web_listen: SocketAddr,
+    /// Record both the robot's and the operator's topics to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -234,8 +237,12 @@ async fn demo_command(args: DemoArgs) -> anyhow::Result<()> {
         devices,
         interrupt: Some(interrupt_flag()),
         web_listen: (args.ui == "web").then_some(args.web_listen),
+        record: args.record,
     })
     .await?;
+    if let Some(stats) = &outcome.record {
+        eprintln!("{stats}");
+    }
     let json = serde_json::to_string_pretty(&outcome)?;
     if let Some(path) = &args.report {
         std::fs::write(path, &json).with_context(|| format!("cannot write the report to {}", path.display()))?;
@@ -283,6 +290,10 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
         Some(d) => Some(web::start(args.web_listen, d.clone()).await?),
         None => None,
     };
+    let recorder = match &settings.record {
+        Some(path) => Some(teleop_record::Recorder::create(path, Default::default())?),
+        None => None,
+    };
     let impairment = &settings.impairment;
     if !impairment.is_none() {
         let spec = |s: &NetemSpec| if s.is_none() { "none".to_owned() } else { s.to_string() };
@@ -307,10 +318,15 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
             delay_shaping: settings.delay_shaping,
             view: SharedView::default(),
             dashboard,
+            record: recorder.clone(),
         },
         impairment,
     )
     .await;
+    let record = recorder.map(|r| r.finish());
+    if let Some(stats) = &record {
+        eprintln!("{stats}");
+    }
     let stats = handle.map(|h| h.stats());
     if let Some(s) = &stats {
         // Egress is up, ingress down, on the operator station.
@@ -319,6 +335,9 @@ async fn drive_command(args: DriveArgs) -> anyhow::Result<()> {
     let mut json = serde_json::to_value(report?)?;
     if let (Some(s), Some(fields)) = (stats, json.as_object_mut()) {
         fields.insert("impairment".into(), serde_json::to_value(s)?);
+    }
+    if let (Some(r), Some(fields)) = (record, json.as_object_mut()) {
+        fields.insert("record".into(), serde_json::to_value(r)?);
     }
     let json = serde_json::to_string_pretty(&json)?;
     match &args.report {

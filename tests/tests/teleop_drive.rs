@@ -28,6 +28,7 @@ fn options(pki: &Pki, robot: &robot_daemon::serve::RobotHandle) -> anyhow::Resul
         delay_shaping: None,
         view: Default::default(),
         dashboard: None,
+        record: None,
     })
 }
 

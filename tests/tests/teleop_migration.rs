@@ -53,6 +53,7 @@ async fn a_robot_that_dials_out_and_changes_address_mid_drive_keeps_its_session(
                 delay_shaping: None,
                 view: Default::default(),
                 dashboard: None,
+                record: None,
             },
         )
         .await;

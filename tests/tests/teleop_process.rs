@@ -82,6 +82,7 @@ fn child_operator() -> anyhow::Result<()> {
             delay_shaping: None,
             view: Default::default(),
             dashboard: None,
+            record: None,
         })
         .await?;
         Ok(())

@@ -138,6 +138,7 @@ async fn drive_fills_the_shared_view_with_frames_and_the_scene() -> anyhow::Resu
         delay_shaping: None,
         view: view.clone(),
         dashboard: None,
+        record: None,
     })
     .await?;
     robot.shutdown().await.expect("loop ran");

@@ -136,6 +136,11 @@ pub struct ServeConfig {
     /// The camera's full horizontal field of view (degrees) [default: 60].
     #[arg(long)]
     pub camera_fov_deg: Option<f64>,
+    /// Record the session to this MCAP file (replaced if it exists):
+    /// commands, feedback, the DAP's internals, pose, sonar, link state.
+    /// A full disk stops the recording, never the robot [default: none].
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// The built-in scenario of `serve` and the demo.
@@ -253,6 +258,8 @@ pub struct ServeSettings {
     pub impairment: LinkImpairment,
     /// The simulated forward camera; `None` when it is off or the base is real.
     pub camera: Option<CameraSettings>,
+    /// Where to record the session, if anywhere.
+    pub record: Option<PathBuf>,
 }
 
 /// The simulated forward camera, checked.
@@ -320,6 +327,7 @@ impl ServeConfig {
             camera_hz: flags.camera_hz.or(self.camera_hz),
             camera_latency_s: flags.camera_latency_s.or(self.camera_latency_s),
             camera_fov_deg: flags.camera_fov_deg.or(self.camera_fov_deg),
+            record: flags.record.or(self.record),
         }
     }
 
@@ -487,6 +495,7 @@ impl ServeConfig {
             brake_decel_mps2,
             impairment,
             camera,
+            record: self.record,
         })
     }
 }
@@ -754,5 +763,30 @@ mod tests {
         assert_eq!(i.ingress, "delay 10ms".parse().unwrap());
         assert_eq!(i.egress, "delay 30ms".parse().unwrap());
         assert_eq!(i.seed, 9);
+    }
+
+    #[test]
+    fn the_deploy_record_example_parses_and_settles_when_uncommented() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/robot.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let uncommented: String = text
+            .lines()
+            .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("record = ")).unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let config: ServeConfig = toml::from_str(&uncommented).unwrap();
+        let flags = ServeConfig {
+            record: Some("flag.mcap".into()),
+            ..Default::default()
+        };
+        assert_eq!(
+            config.clone().settle().unwrap().record,
+            Some(PathBuf::from("/var/lib/teleop/robot.mcap"))
+        );
+        assert_eq!(
+            config.overridden_by(flags).settle().unwrap().record,
+            Some("flag.mcap".into())
+        );
+        assert_eq!(ServeConfig::default().settle().unwrap().record, None);
     }
 }

@@ -33,6 +33,7 @@ use tokio::sync::watch;
 
 use super::config::CameraSettings;
 use super::control::{Clock, Telemetry};
+use super::record::RobotRecorder;
 
 /// Time between scenes (s).
 pub const SCENE_PERIOD_S: f64 = 1.0;
@@ -118,6 +119,7 @@ pub fn start(
     camera: Option<CameraSettings>,
     telemetry: watch::Receiver<Telemetry>,
     clock: Clock,
+    record: Option<RobotRecorder>,
 ) -> std::io::Result<ViewFeed> {
     let (frames_tx, frames) = watch::channel(None);
     let (scenes_tx, scenes) = watch::channel(None);
@@ -148,6 +150,7 @@ pub fn start(
         frames: frames_tx,
         scene_tx: scenes_tx,
         counters: counters.clone(),
+        record,
     };
     std::thread::Builder::new()
         .name("view".into())
@@ -403,6 +406,8 @@ struct ViewThread {
     frames: watch::Sender<Option<Arc<Outgoing<CameraFrame>>>>,
     scene_tx: watch::Sender<Option<Arc<Outgoing<Scene>>>>,
     counters: Arc<ViewCounters>,
+    /// Frames and scenes are recorded as they leave.
+    record: Option<RobotRecorder>,
 }
 
 impl ViewThread {
@@ -416,6 +421,7 @@ impl ViewThread {
             frames,
             scene_tx,
             counters,
+            record,
         } = self;
         // The loop's newest instant and true pose; the lock is held only to copy.
         let pose = || {
@@ -433,6 +439,9 @@ impl ViewThread {
                     take(camera, &world, &truth, t_s, &counters);
                 }
                 if let Some(frame) = camera.line.release(now_s) {
+                    if let Some(r) = &record {
+                        r.camera(now_s, &frame);
+                    }
                     publish(&frames, View::Frame(frame.clone()), frame, &counters.frames_refused);
                 }
                 wake_s = wake_s.min(camera.ticker.next_s());
@@ -444,6 +453,9 @@ impl ViewThread {
                 && let (t_s, Some(truth)) = pose()
             {
                 let scene = scene(&world.shapes_at(t_s), &truth, t_s);
+                if let Some(r) = &record {
+                    r.scene(now_s, &scene);
+                }
                 publish(&scene_tx, View::Scene(scene.clone()), scene, &AtomicU64::new(0));
             }
             wake_s = wake_s.min(scenes.next_s());

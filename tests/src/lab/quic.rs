@@ -172,6 +172,7 @@ pub async fn run(spec: &RunSpec, exe: &Path, scenario_file: Option<&Path>) -> Re
         delay_shaping: spec.delay_shaping(),
         view: Default::default(),
         dashboard: None,
+        record: None,
     })
     .await
     .map_err(|e| err("drive", &e))?;
