@@ -740,11 +740,15 @@ impl ObstacleJson {
                     radius: *radius,
                 })
             }
-            ObstacleJson::Polygon { points } => {
-                (points.len() >= 3 && points.iter().all(finite)).then(|| Shape::Polygon {
-                    points: points.iter().map(|p| Point2::new(p[0], p[1])).collect(),
-                })
-            }
+            ObstacleJson::Polygon { points } if !points.iter().all(finite) => None,
+            // The robot sends a thin wall as a polygon of its two ends.
+            ObstacleJson::Polygon { points } if points.len() == 2 => Some(Shape::Segment {
+                a: Point2::new(points[0][0], points[0][1]),
+                b: Point2::new(points[1][0], points[1][1]),
+            }),
+            ObstacleJson::Polygon { points } => (points.len() >= 3).then(|| Shape::Polygon {
+                points: points.iter().map(|p| Point2::new(p[0], p[1])).collect(),
+            }),
         }
     }
 }
@@ -1154,6 +1158,17 @@ mod tests {
     use serde_json::{Value, json};
 
     use super::*;
+
+    #[test]
+    fn scene_outlines_become_walls_polygons_and_circles() {
+        let shape = |v: Value| serde_json::from_value::<ObstacleJson>(v).expect("an outline").shape();
+        let wall = shape(json!({"polygon": {"points": [[0.0, 0.0], [4.0, 0.0]]}}));
+        assert!(matches!(wall, Some(Shape::Segment { .. })), "{wall:?}");
+        let block = shape(json!({"polygon": {"points": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]}}));
+        assert!(matches!(block, Some(Shape::Polygon { .. })), "{block:?}");
+        assert!(shape(json!({"polygon": {"points": [[0.0, 0.0]]}})).is_none());
+        assert!(shape(json!({"circle": {"centre": [1.0, 1.0], "radius": 0.0}})).is_none());
+    }
 
     /// 2025-01-01 00:00:00 UTC, in ns: the fixtures' wall clock at start.
     const START_NS: u64 = 1_735_689_600_000_000_000;
