@@ -492,55 +492,51 @@ async fn read_feedback(
     }
 }
 
-/// Reads the robot's view stream into `view` until it or the connection
-/// ends: each frame and scene with its arrival on the session clock.
-/// Messages that do not decode or are out of bounds are counted in
-/// `refused` and skipped; one whose length is over the limit ends the
-/// stream, whose framing is then lost.
+/// Reads the robot's view bursts, one unidirectional stream each, into
+/// `view`. A burst is dropped (and with it the robot's credit returned) as
+/// soon as it is read, so the robot can send the next; a message that does
+/// not decode or is out of bounds is counted and skipped, and one whose
+/// length is over the limit ends its burst (the framing is lost), not the
+/// next.
 async fn read_view_stream(
     connection: quinn::Connection,
     view: SharedView,
     clock: Instant,
     record: Option<OperatorRecorder>,
 ) {
-    let mut recv = match connection.accept_uni().await {
-        Ok(r) => r,
-        Err(e) => {
-            tracing::debug!(error = %e, "no view stream");
-            return;
-        }
-    };
-    loop {
-        let message = read_view(&mut recv).await;
-        let now_s = clock.elapsed().as_secs_f64();
-        match message {
-            Ok(Some(down::View::Frame(frame))) => {
-                if let Some(r) = &record {
-                    r.camera(now_s, &frame);
+    while let Ok(mut recv) = connection.accept_uni().await {
+        loop {
+            let message = read_view(&mut recv).await;
+            let now_s = clock.elapsed().as_secs_f64();
+            match message {
+                Ok(Some(down::View::Frame(frame))) => {
+                    if let Some(r) = &record {
+                        r.camera(now_s, &frame);
+                    }
+                    let mut v = view.lock();
+                    v.frames += 1;
+                    v.frame = Some((frame, now_s));
                 }
-                let mut v = view.lock();
-                v.frames += 1;
-                v.frame = Some((frame, now_s));
-            }
-            Ok(Some(down::View::Scene(scene))) => {
-                if let Some(r) = &record {
-                    r.scene(now_s, &scene);
+                Ok(Some(down::View::Scene(scene))) => {
+                    if let Some(r) = &record {
+                        r.scene(now_s, &scene);
+                    }
+                    view.lock().scene = Some((scene, now_s));
                 }
-                view.lock().scene = Some((scene, now_s));
-            }
-            Ok(None) => return,
-            Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
-                view.lock().refused += 1;
-                tracing::warn!(len, max, "view message over the limit; the view stream is lost");
-                return;
-            }
-            Err(e @ (StreamError::Decode(_) | StreamError::Invalid(_))) => {
-                view.lock().refused += 1;
-                tracing::debug!(error = %e, "view message refused");
-            }
-            Err(e) => {
-                tracing::debug!(error = %e, "view stream ended");
-                return;
+                Ok(None) => break,
+                Err(StreamError::Decode(DecodeError::TooLarge { len, max })) => {
+                    view.lock().refused += 1;
+                    tracing::warn!(len, max, "view message over the limit; its burst is dropped");
+                    break;
+                }
+                Err(e @ (StreamError::Decode(_) | StreamError::Invalid(_))) => {
+                    view.lock().refused += 1;
+                    tracing::debug!(error = %e, "view message refused");
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, "view burst ended early");
+                    break;
+                }
             }
         }
     }

@@ -11,11 +11,12 @@
 //! - a small datagram send buffer ([`DATAGRAM_SEND_BUFFER`]): under
 //!   congestion quinn drops the *oldest* queued datagram, so a backlog of
 //!   stale commands never builds up (quinn#1359);
-//! - two streams at most: the operator's bidirectional control stream and
-//!   the robot's unidirectional view stream ([`write_view`], [`read_view`]),
-//!   each with a window that holds one message of its kind and then some,
-//!   so a peer can make us buffer [`STREAM_WINDOW`] per stream and
-//!   [`CONNECTION_WINDOW`] in all, no more.
+//! - two streams at a time at most: the operator's bidirectional control
+//!   stream and one of the robot's unidirectional view bursts
+//!   ([`write_view`], [`read_view`]), each with a window that holds one
+//!   message of its kind and then some, so a peer can make us buffer
+//!   [`STREAM_WINDOW`] per stream and [`CONNECTION_WINDOW`] in all, and we
+//!   hold at most [`CONNECTION_WINDOW`] unacknowledged for it, no more.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -43,9 +44,7 @@ pub const DATAGRAM_SEND_BUFFER: usize = 4 * 1024;
 /// Datagram receive buffer (bytes).
 pub const DATAGRAM_RECEIVE_BUFFER: usize = 64 * 1024;
 /// Receive window of each stream (bytes): four control messages, or one
-/// view message with room to spare. A view stream that its reader does not
-/// drain blocks its writer after this much, which is what makes the robot
-/// skip frames instead of queueing them.
+/// view burst (a scene and a frame) with room to spare.
 pub const STREAM_WINDOW: u32 = 64 * 1024;
 /// Receive window of the whole connection (bytes): both streams full.
 pub const CONNECTION_WINDOW: u32 = 2 * STREAM_WINDOW;
@@ -255,8 +254,12 @@ pub fn transport() -> quinn::TransportConfig {
     // Small windows bound what a peer can make us buffer.
     t.stream_receive_window(STREAM_WINDOW.into());
     t.receive_window(CONNECTION_WINDOW.into());
-    // One control stream (the operator opens it) and one view stream (the
-    // robot opens it); refuse more.
+    // And what a peer that advertises large windows can make us hold.
+    t.send_window(CONNECTION_WINDOW.into());
+    // One control stream (the operator opens it) and one view burst at a
+    // time (the robot opens them; the next waits until this side has read
+    // the last, which is what makes the robot skip frames instead of
+    // queueing them); refuse more.
     t.max_concurrent_bidi_streams(1u8.into());
     t.max_concurrent_uni_streams(1u8.into());
     t

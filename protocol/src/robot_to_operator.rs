@@ -256,11 +256,13 @@ pub struct Pong {
     pub robot_time_us: u64,
 }
 
-/// Every message on the view stream: one unidirectional stream the robot
-/// opens to each session after the welcome, carrying what the operator
-/// *sees* at a low rate (a few per second), apart from the datagrams that
-/// carry what it *feels*, so a picture never delays a feedback. The robot
-/// sends only the newest of each kind the stream can take.
+/// Every message on the view stream: what the operator *sees*, at a low
+/// rate (a few per second), apart from the datagrams that carry what it
+/// *feels*, so a picture never delays a feedback. The robot sends bursts,
+/// each a unidirectional stream of its own (the scene if it changed, then
+/// the newest frame, then finish); the operator allows one at a time, so
+/// the next burst waits until the last was read and carries the newest of
+/// each kind: frames the operator could not take are skipped, not queued.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum View {
     /// A picture from the forward camera.

@@ -32,6 +32,27 @@ fn view_report(robot: &RobotHandle) -> ViewReport {
         .report()
 }
 
+/// Every view message `connection` gets for `for_s`, burst after burst (a
+/// unidirectional stream each), with its arrival on the robot's clock (same
+/// process) and the burst it came in.
+async fn read_bursts(
+    connection: &quinn::Connection,
+    robot: &RobotHandle,
+    for_s: f64,
+) -> anyhow::Result<Vec<(f64, usize, View)>> {
+    let mut messages = Vec::new();
+    let listen = Instant::now();
+    let mut burst = 0;
+    while listen.elapsed().as_secs_f64() < for_s {
+        let mut recv = tokio::time::timeout(WAIT, connection.accept_uni()).await??;
+        while let Some(view) = tokio::time::timeout(WAIT, read_view(&mut recv)).await?? {
+            messages.push((robot.clock.now_s(), burst, view));
+        }
+        burst += 1;
+    }
+    Ok(messages)
+}
+
 fn seconds(us: u64) -> f64 {
     us as f64 / 1e6
 }
@@ -49,18 +70,21 @@ async fn a_session_gets_frames_at_the_camera_rate_taken_latency_ago_and_the_scen
         })?,
     )?;
     let raw = RawSession::open(&pki, &robot, "operator", Role::Observer).await?;
-    let mut recv = tokio::time::timeout(WAIT, raw.session.connection.accept_uni()).await??;
-
-    // Every message with its arrival on the robot's clock (same process).
-    let mut messages: Vec<(f64, View)> = Vec::new();
-    let listen = Instant::now();
-    while listen.elapsed() < Duration::from_secs(3) {
-        match tokio::time::timeout(WAIT, read_view(&mut recv)).await?? {
-            Some(view) => messages.push((robot.clock.now_s(), view)),
-            None => anyhow::bail!("the robot finished the view stream"),
-        }
-    }
+    let bursts = read_bursts(&raw.session.connection, &robot, 3.0).await?;
     raw.close();
+    // A burst holds at most one scene and one frame, scene first.
+    for b in 0..bursts.last().map_or(0, |m| m.1 + 1) {
+        let kinds: Vec<bool> = bursts
+            .iter()
+            .filter(|m| m.1 == b)
+            .map(|m| matches!(m.2, View::Scene(_)))
+            .collect();
+        assert!(
+            matches!(kinds.as_slice(), [true] | [false] | [true, false]),
+            "burst {b}: {kinds:?} (true = scene)"
+        );
+    }
+    let messages: Vec<(f64, View)> = bursts.into_iter().map(|(at, _, v)| (at, v)).collect();
     robot.shutdown().await.expect("loop ran");
 
     assert!(
@@ -160,9 +184,9 @@ async fn drive_fills_the_shared_view_with_frames_and_the_scene() -> anyhow::Resu
 async fn a_session_that_never_reads_its_view_skips_frames_and_slows_nothing() -> anyhow::Result<()> {
     let pki = Pki::new()?;
     let path = scenario("cluttered-room");
-    // The fastest camera: the unread stream's window fills in about a second.
+    // The fastest camera.
     let robot = start_robot(&pki, &settings(&path, |c| c.camera_hz = Some(30.0))?)?;
-    // This one never accepts its view stream.
+    // This one never accepts its view bursts.
     let deaf = RawSession::open(&pki, &robot, "operator", Role::Observer).await?;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let blocked = view_report(&robot);
@@ -170,18 +194,17 @@ async fn a_session_that_never_reads_its_view_skips_frames_and_slows_nothing() ->
     // For two more seconds: it still gets its feedback at the full rate,
     // and a second session still gets its frames.
     let reader = RawSession::open(&pki, &robot, "second", Role::Observer).await?;
-    let mut recv = tokio::time::timeout(WAIT, reader.session.connection.accept_uni()).await??;
+    let connection = reader.session.connection.clone();
+    let started = Instant::now();
     let reading = tokio::spawn(async move {
         let mut frames = 0u32;
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(2) {
-            match tokio::time::timeout(WAIT, read_view(&mut recv)).await {
-                Ok(Ok(Some(View::Frame(_)))) => frames += 1,
-                Ok(Ok(Some(View::Scene(_)))) => {}
-                other => return Err(anyhow::anyhow!("view stream of the reading session: {other:?}")),
+        while started.elapsed() < Duration::from_secs(2) {
+            let mut recv = tokio::time::timeout(WAIT, connection.accept_uni()).await??;
+            while let Some(view) = tokio::time::timeout(WAIT, read_view(&mut recv)).await?? {
+                frames += u32::from(matches!(view, View::Frame(_)));
             }
         }
-        Ok(frames)
+        Ok::<_, anyhow::Error>(frames)
     });
     // Feedback sent in these two seconds (quinn holds the earlier ones too).
     let mut feedback = 0u32;
@@ -202,8 +225,9 @@ async fn a_session_that_never_reads_its_view_skips_frames_and_slows_nothing() ->
     // 50 Hz feedback, less what a loaded machine delays.
     assert!(feedback >= 80, "{feedback} feedbacks in 2 s");
     assert!(read >= 30, "the reading session got {read} frames in 2 s at 30 Hz");
-    // The deaf session's stream is full: its writer sent nothing more while
-    // the camera went on (the reading session's frames are all there is).
+    // The deaf session got its first burst and nothing after: its writer
+    // waits for the burst to be read while the camera goes on (the reading
+    // session's frames are all there is).
     let taken = later.frames_taken - blocked.frames_taken;
     let sent = later.frames_sent - blocked.frames_sent;
     assert!(taken >= 40, "{taken} frames taken in 2 s at 30 Hz");
@@ -211,7 +235,8 @@ async fn a_session_that_never_reads_its_view_skips_frames_and_slows_nothing() ->
         sent <= u64::from(read) + 5,
         "{sent} frames sent in 2 s, {read} of them to the reading session"
     );
-    assert!(blocked.frames_sent < blocked.frames_taken, "{blocked:?}");
+    assert!(blocked.frames_sent <= 1, "{blocked:?}");
+    assert!(blocked.frames_taken >= 30, "{blocked:?}");
     // And the control loop kept its time: its median start within half a
     // 10 ms period (overruns alone would count a loaded machine's hiccups).
     assert!(

@@ -7,10 +7,12 @@
 //! `camera_latency_s` (a [`DelayLine`]) before it is due to leave; once a
 //! second it takes the scene (every obstacle's outline and the true pose).
 //! Each is framed once and published in a `watch` channel per kind. Every
-//! session's writer ([`serve_session`]) opens one unidirectional stream and
-//! sends the newest of each kind when its stream can take it: a session
-//! whose operator does not read blocks only its own writer, after one
-//! stream window, and skips the frames it missed instead of queueing them.
+//! session's writer ([`serve_session`]) sends bursts, each on a
+//! unidirectional stream of its own, and the operator allows one at a time:
+//! a burst waits until the operator has read the last and then carries the
+//! newest of each kind, so a session whose operator does not read blocks
+//! only its own writer, after one burst, and skips the frames it missed
+//! instead of queueing them.
 //!
 //! Only simulated backends have a world to render; with a real base the
 //! daemon starts none of this.
@@ -162,65 +164,75 @@ pub fn start(
     })
 }
 
-/// Sends `feed` to one session on a unidirectional stream it opens: the
-/// current scene and frame at once, then the newest of each as it comes.
-/// Ends with the connection or the feed.
+/// Sends `feed` to one session in bursts, each on a unidirectional stream
+/// of its own: the scene if it changed, then the newest frame, then finish.
+/// The operator allows one such stream at a time, so the next burst waits
+/// (in `open_uni`) until the operator has read the last: at most one burst
+/// is in flight, and whatever changed meanwhile goes in the next one. A
+/// session that reads nothing costs one burst, never a queue. Ends with the
+/// connection or the feed.
 pub async fn serve_session(connection: quinn::Connection, mut feed: ViewFeed) {
-    let mut send = match connection.open_uni().await {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::debug!(error = %e, "no view stream");
-            return;
-        }
-    };
-    // Below the control stream: a pong or a refusal never waits behind a
-    // picture.
-    let _ = send.set_priority(-1);
     let counters = feed.counters.clone();
     let mut frames = FrameGaps::default();
-    let scene = feed.scenes.borrow_and_update().clone();
-    let frame = feed.frames.borrow_and_update().clone();
-    let mut open = true;
-    if let Some(scene) = scene {
-        open = write_framed(&mut send, &scene.framed).await.is_ok();
-        if open {
+    // The first burst carries what there is now.
+    let (mut scene_new, mut frame_new) = (true, true);
+    loop {
+        if !scene_new && !frame_new {
+            tokio::select! {
+                changed = feed.scenes.changed() => match changed {
+                    Ok(()) => scene_new = true,
+                    Err(_) => break,
+                },
+                changed = feed.frames.changed() => match changed {
+                    Ok(()) => frame_new = true,
+                    Err(_) => break,
+                },
+            }
+        }
+        let mut send = match connection.open_uni().await {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::debug!(error = %e, "view stream closed");
+                break;
+            }
+        };
+        // Below the control stream: a pong or a refusal never waits behind a
+        // picture.
+        let _ = send.set_priority(-1);
+        // What changed while the operator read the last burst goes too.
+        scene_new |= feed.scenes.has_changed().unwrap_or(false);
+        frame_new |= feed.frames.has_changed().unwrap_or(false);
+        let scene = if scene_new {
+            feed.scenes.borrow_and_update().clone()
+        } else {
+            None
+        };
+        let frame = if frame_new {
+            feed.frames.borrow_and_update().clone()
+        } else {
+            None
+        };
+        (scene_new, frame_new) = (false, false);
+        if let Some(scene) = scene {
+            if write_framed(&mut send, &scene.framed).await.is_err() {
+                break;
+            }
             bump(&counters.scenes_sent, 1);
         }
-    }
-    if let Some(frame) = frame.filter(|_| open) {
-        open = write_framed(&mut send, &frame.framed).await.is_ok();
-        if open {
+        if let Some(frame) = frame {
+            if write_framed(&mut send, &frame.framed).await.is_err() {
+                break;
+            }
             frames.sent(frame.message.seq, &counters);
         }
-    }
-    while open {
-        tokio::select! {
-            biased;
-            changed = feed.scenes.changed() => {
-                let Some(scene) = changed.ok().and_then(|()| feed.scenes.borrow_and_update().clone()) else {
-                    break;
-                };
-                open = write_framed(&mut send, &scene.framed).await.is_ok();
-                if open {
-                    bump(&counters.scenes_sent, 1);
-                }
-            }
-            changed = feed.frames.changed() => {
-                let Some(frame) = changed.ok().and_then(|()| feed.frames.borrow_and_update().clone()) else {
-                    break;
-                };
-                open = write_framed(&mut send, &frame.framed).await.is_ok();
-                if open {
-                    frames.sent(frame.message.seq, &counters);
-                }
-            }
+        if send.finish().is_err() {
+            break;
         }
     }
     // What left after the last frame this session got, it never will.
     if let Some(newest) = feed.frames.borrow().as_ref() {
         frames.skipped_to(newest.message.seq, &counters);
     }
-    let _ = send.finish();
 }
 
 /// The frames one session got, to count the ones it skipped.
