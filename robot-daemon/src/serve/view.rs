@@ -78,6 +78,8 @@ pub struct ViewCounters {
     pub frames_refused: AtomicU64,
     /// Scenes written to a session's stream.
     pub scenes_sent: AtomicU64,
+    /// Scenes that could not be framed.
+    pub scenes_refused: AtomicU64,
 }
 
 /// [`ViewCounters`] at one moment, for logs and reports.
@@ -93,6 +95,8 @@ pub struct ViewReport {
     pub frames_refused: u64,
     /// Scenes written to a session's stream.
     pub scenes_sent: u64,
+    /// Scenes refused before sending.
+    pub scenes_refused: u64,
 }
 
 impl ViewCounters {
@@ -105,6 +109,7 @@ impl ViewCounters {
             frames_skipped: get(&self.frames_skipped),
             frames_refused: get(&self.frames_refused),
             scenes_sent: get(&self.scenes_sent),
+            scenes_refused: get(&self.scenes_refused),
         }
     }
 }
@@ -360,21 +365,42 @@ impl<T> DelayLine<T> {
 /// [`MAX_OUTLINE_POINTS`] vertices.
 pub fn scene(shapes: &[Shape], truth: &Isometry2<f64>, t_s: f64) -> Scene {
     let robot = nalgebra::Point2::from(truth.translation.vector);
+    let outlines: Vec<Outline> = shapes.iter().map(outline).collect();
     let mut keep: Vec<usize> = (0..shapes.len()).collect();
-    if keep.len() > MAX_OUTLINES {
+    let total: usize = outlines.iter().map(encoded_bytes).sum();
+    if keep.len() > MAX_OUTLINES || total > SCENE_OUTLINE_BYTES {
         let distance = |i: usize| {
             let (c, r) = shapes[i].bounding_circle();
             (c - robot).norm() - r
         };
         keep.sort_by(|&a, &b| distance(a).total_cmp(&distance(b)));
         keep.truncate(MAX_OUTLINES);
+        // The nearest that fit one view message.
+        let mut bytes = 0;
+        keep.retain(|&i| {
+            bytes += encoded_bytes(&outlines[i]);
+            bytes <= SCENE_OUTLINE_BYTES
+        });
         // Back in the world's order, so an obstacle keeps its place.
         keep.sort_unstable();
     }
     Scene {
         t_us: micros(t_s),
         truth: [truth.translation.x, truth.translation.y, truth.rotation.angle()],
-        obstacles: keep.into_iter().map(|i| outline(&shapes[i])).collect(),
+        obstacles: keep.into_iter().map(|i| outlines[i].clone()).collect(),
+    }
+}
+
+/// What a scene's outlines may take of one view message (bytes): the rest
+/// is room for the frame prefix, the tags, the time and the pose.
+const SCENE_OUTLINE_BYTES: usize = teleop_protocol::MAX_VIEW_BYTES - 128;
+
+/// An upper bound of `outline`'s postcard encoding (bytes): a one-byte tag,
+/// four bytes an `f32`, at most five a length.
+fn encoded_bytes(outline: &Outline) -> usize {
+    match outline {
+        Outline::Circle { .. } => 1 + 3 * 4,
+        Outline::Polygon { points } => 1 + 5 + points.len() * 2 * 4,
     }
 }
 
@@ -468,7 +494,7 @@ impl ViewThread {
                 if let Some(r) = &record {
                     r.scene(now_s, &scene);
                 }
-                publish(&scene_tx, View::Scene(scene.clone()), scene, &AtomicU64::new(0));
+                publish(&scene_tx, View::Scene(scene.clone()), scene, &counters.scenes_refused);
             }
             wake_s = wake_s.min(scenes.next_s());
             let sleep_s = wake_s - clock.now_s();
@@ -605,6 +631,7 @@ mod tests {
         let s = scene(&shapes, &truth, 0.0);
         assert_eq!(s.obstacles.len(), MAX_OUTLINES);
         assert_eq!(View::Scene(s.clone()).validate(), Ok(()));
+        assert!(frame_view(&View::Scene(s.clone())).is_ok());
         // The far circles went; the near polygon stayed, thinned.
         let Some(Outline::Polygon { points }) = s.obstacles.last() else {
             panic!("the polygon is gone: {:?}", s.obstacles.last());
@@ -619,6 +646,38 @@ mod tests {
             })
             .fold(0.0f32, f32::max);
         assert!(farthest < MAX_OUTLINES as f32 + 1.0, "kept a circle at {farthest} m");
+    }
+
+    #[test]
+    fn a_world_of_big_polygons_is_cut_to_the_nearest_that_fit_one_message() {
+        let truth = Isometry2::new(Vector2::zeros(), 0.0);
+        // 200 polygons of 64 vertices: about 100 kB, twice what one view
+        // message holds.
+        let shapes: Vec<Shape> = (0..200)
+            .map(|i| Shape::Polygon {
+                points: (0..MAX_OUTLINE_POINTS)
+                    .map(|k| {
+                        let a = k as f64 * std::f64::consts::TAU / MAX_OUTLINE_POINTS as f64;
+                        Point2::new(2.0 + i as f64 + 0.3 * a.cos(), 0.3 * a.sin())
+                    })
+                    .collect(),
+            })
+            .collect();
+        let s = scene(&shapes, &truth, 0.0);
+        let framed = frame_view(&View::Scene(s.clone())).expect("the scene fits one view message");
+        assert!(framed.len() <= teleop_protocol::MAX_VIEW_BYTES + 4);
+        assert!(
+            s.obstacles.len() > 50 && s.obstacles.len() < 200,
+            "{}",
+            s.obstacles.len()
+        );
+        // The nearest were kept: the first polygon, not the last.
+        let first_x = |o: &Outline| match o {
+            Outline::Polygon { points } => points[0][0],
+            Outline::Circle { centre, .. } => centre[0],
+        };
+        assert!(first_x(&s.obstacles[0]) < 3.0);
+        assert!(s.obstacles.iter().map(first_x).fold(0.0f32, f32::max) < 150.0);
     }
 
     #[test]
