@@ -36,14 +36,18 @@ OPERATOR = {
     "/operator/torque": "teleop.Torque",
     "/operator/link": "teleop.OperatorLink",
 }
-# Present only with some backends or once the camera is wired: checked when present.
-OPTIONAL = {
+# Only with a simulated backend (its true pose, its camera, its world):
+# required with --expect-sim, checked when present otherwise.
+SIM_ROBOT = {
     "/robot/truth": "foxglove.PoseInFrame",
     "/robot/camera": "foxglove.CompressedImage",
     "/robot/scene": "teleop.Scene",
+}
+SIM_OPERATOR = {
     "/operator/camera": "foxglove.CompressedImage",
     "/operator/scene": "teleop.Scene",
 }
+OPTIONAL = {**SIM_ROBOT, **SIM_OPERATOR}
 
 
 def main():
@@ -51,6 +55,8 @@ def main():
     p.add_argument("file")
     p.add_argument("--expect-robot", action="store_true", help="require the robot's topics")
     p.add_argument("--expect-operator", action="store_true", help="require the operator's topics")
+    p.add_argument("--expect-sim", action="store_true", help="require the simulator's truth, camera and scene")
+    p.add_argument("--camera-hz", type=float, default=5.0, help="camera rate (default: 5)")
     p.add_argument("--gpp-hz", type=float, default=20.0, help="command rate (default profile: 20)")
     p.add_argument("--feedback-hz", type=float, default=50.0, help="feedback rate (default: 50)")
     p.add_argument("--dap-hz", type=float, default=20.0, help="DAP and sonar rate (default profile: 20)")
@@ -64,6 +70,8 @@ def main():
     first = {}
     last = {}
     last_t = {}
+    # Feedback log times by robot_time_us, each side: both sides on one clock?
+    feedback_at = {"/robot/feedback": {}, "/operator/feedback": {}}
     with open(args.file, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -98,6 +106,9 @@ def main():
             if not isinstance(t, (int, float)):
                 failures.append(f"{topic}: message {count[topic]} has no numeric t_s")
                 continue
+            if topic in feedback_at and isinstance(value.get("robot_time_us"), int):
+                feedback_at[topic].setdefault(value["robot_time_us"], m.log_time)
+            # (/robot/command's t_s is the arrival: in order with one session.)
             if topic in last_t and t < last_t[topic]:
                 failures.append(f"{topic}: t_s goes back from {last_t[topic]} to {t}")
             last_t[topic] = t
@@ -113,6 +124,9 @@ def main():
         expected.update(ROBOT)
     if args.expect_operator:
         expected.update(OPERATOR)
+    if args.expect_sim:
+        expected.update({t: n for t, n in SIM_ROBOT.items() if args.expect_robot})
+        expected.update({t: n for t, n in SIM_OPERATOR.items() if args.expect_operator})
     for topic, name in sorted({**expected, **OPTIONAL}.items()):
         if topic not in channels:
             if topic in expected:
@@ -139,6 +153,9 @@ def main():
         "/operator/torque": args.gpp_hz,
         "/operator/feedback": args.feedback_hz,
         "/operator/link": 10.0,
+        "/robot/camera": args.camera_hz,
+        "/operator/camera": args.camera_hz,
+        "/robot/scene": 1.0,
     }
     for topic, hz in rates.items():
         r = rate(topic)
@@ -148,6 +165,18 @@ def main():
     for sent, seen in [("/operator/command", "/robot/command"), ("/robot/feedback", "/operator/feedback")]:
         if sent in expected and seen in expected and count[sent] and count[seen] < 0.7 * count[sent]:
             failures.append(f"{seen}: {count[seen]} messages for {count[sent]} on {sent}")
+
+    # One file, one clock: a feedback is logged by the operator after the
+    # robot logged it, and within a loopback trip.
+    both = feedback_at["/robot/feedback"].keys() & feedback_at["/operator/feedback"].keys()
+    if "/robot/feedback" in expected and "/operator/feedback" in expected:
+        if not both:
+            failures.append("no feedback appears on both sides (by robot_time_us)")
+        for stamp in sorted(both):
+            lag = (feedback_at["/operator/feedback"][stamp] - feedback_at["/robot/feedback"][stamp]) * 1e-9
+            if not 0.0 <= lag < 0.1:
+                failures.append(f"feedback {stamp} µs: logged by the operator {lag * 1e3:.1f} ms after the robot")
+                break
 
     starts = [first[t] for t in first]
     duration = (max(last.values()) - min(starts)) * 1e-9 if starts else 0.0

@@ -72,6 +72,9 @@ async fn a_recorded_demo_reads_back_with_the_python_mcap_package() {
         "/robot/sonar",
         "/operator/command",
         "/operator/torque",
+        "/robot/camera",
+        "/operator/camera",
+        "/operator/scene",
     ] {
         assert!(topics.contains(t), "{t} missing from {topics:?}");
     }
@@ -84,7 +87,7 @@ async fn a_recorded_demo_reads_back_with_the_python_mcap_package() {
     let out = Command::new("python3")
         .arg(&script)
         .arg(&path)
-        .args(["--expect-robot", "--expect-operator"])
+        .args(["--expect-robot", "--expect-operator", "--expect-sim"])
         .output()
         .expect("python3 runs");
     let stdout = String::from_utf8_lossy(&out.stdout);

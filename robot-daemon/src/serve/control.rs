@@ -257,7 +257,7 @@ pub fn run(
                     break;
                 }
             } else {
-                handle(&mut supervisor, &mut peers, message, record.as_ref(), now_s);
+                handle(&mut supervisor, &mut peers, message, record.as_mut(), now_s);
             }
         }
         supervisor.edge_counts(
@@ -334,7 +334,7 @@ fn handle(
     supervisor: &mut Supervisor,
     peers: &mut HashMap<SessionId, Peer>,
     message: Inbound,
-    record: Option<&LoopRecorder>,
+    record: Option<&mut LoopRecorder>,
     now_s: f64,
 ) {
     match message {

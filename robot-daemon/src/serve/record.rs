@@ -6,7 +6,7 @@
 //! | `/robot/command` | `teleop.Command` | every command handled, with the refusal if refused |
 //! | `/robot/feedback` | `teleop.Feedback` | every feedback period |
 //! | `/robot/pose` | `foxglove.PoseInFrame` (`odom`) | every feedback period |
-//! | `/robot/tf` | `foxglove.FrameTransform` (`odom` → `base_link`) | every feedback period |
+//! | `/robot/tf` | `foxglove.FrameTransform` (`world` → `odom` once, `odom` → `base_link`) | every feedback period |
 //! | `/robot/truth` | `foxglove.PoseInFrame` (`world`) | every feedback period, simulators only |
 //! | `/robot/dap` | `teleop.DapCycle` | every DAP cycle |
 //! | `/robot/sonar` | `foxglove.LaserScan` (`base_link`) | every new scan |
@@ -61,7 +61,7 @@ impl RobotRecorder {
     /// `now_s` now.
     pub fn new(recorder: &Recorder, now_s: f64, layout: SonarLayout) -> RobotRecorder {
         let pose = foxglove::pose_in_frame();
-        RobotRecorder {
+        let topics = RobotRecorder {
             clock: recorder.session_clock(now_s),
             layout,
             command: recorder.channel("/robot/command", &teleop::command()),
@@ -74,7 +74,23 @@ impl RobotRecorder {
             link: recorder.channel("/robot/link", &robot_link()),
             camera: recorder.channel("/robot/camera", &foxglove::compressed_image()),
             scene: recorder.channel("/robot/scene", &teleop::scene()),
-        }
+        };
+        // The odometry starts at the true pose, so `odom` is `world` (it
+        // drifts from there): one transform lets Foxglove draw the truth,
+        // the scene and the odometry in one frame.
+        let at = topics.clock.at(now_s);
+        topics.tf.log(
+            at,
+            &FrameTransform {
+                t_s: now_s,
+                timestamp: at.timestamp(),
+                parent_frame_id: "world".into(),
+                child_frame_id: "odom".into(),
+                translation: Vector3 { x: 0.0, y: 0.0, z: 0.0 },
+                rotation: Quaternion::yaw(0.0),
+            },
+        );
+        topics
     }
 
     /// The recording.
@@ -127,6 +143,35 @@ pub struct LoopRecorder {
     topics: RobotRecorder,
     last_scan_s: Option<f64>,
     link_due: Every,
+    refusals: RefusalBudget,
+}
+
+/// Most refused commands recorded a second: a controller that floods the
+/// robot with bad commands must not flood the recording (or the loop's
+/// time with their serialization); the rest are only counted, in
+/// `/robot/link`'s `commands_rejected`.
+const REFUSALS_PER_S: u32 = 50;
+
+/// How many refusals the current second has left to record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RefusalBudget {
+    second_s: f64,
+    left: u32,
+}
+
+impl RefusalBudget {
+    /// Whether a refusal at `now_s` is recorded, spending from the budget.
+    fn spend(&mut self, now_s: f64) -> bool {
+        if now_s - self.second_s >= 1.0 || now_s < self.second_s {
+            *self = RefusalBudget {
+                second_s: now_s,
+                left: REFUSALS_PER_S,
+            };
+        }
+        let ok = self.left > 0;
+        self.left = self.left.saturating_sub(1);
+        ok
+    }
 }
 
 impl LoopRecorder {
@@ -136,18 +181,26 @@ impl LoopRecorder {
             topics,
             last_scan_s: None,
             link_due: Every::new(LINK_PERIOD_S),
+            refusals: RefusalBudget {
+                second_s: f64::NEG_INFINITY,
+                left: 0,
+            },
         }
     }
 
-    /// A command handled at `now_s`, applied or `refused`.
+    /// A command handled at `now_s`, applied or `refused` (at most
+    /// [`REFUSALS_PER_S`] refusals a second).
     pub fn command(
-        &self,
+        &mut self,
         now_s: f64,
         session: SessionId,
         command: &Command,
         arrived_s: f64,
         refused: Option<&Rejection>,
     ) {
+        if refused.is_some() && !self.refusals.spend(now_s) {
+            return;
+        }
         let t = &self.topics;
         let record = teleop::Command::new(arrived_s, hex(session), command, refused.map(|r| r.to_string()));
         t.command.log(t.clock.at(now_s), &record);
@@ -524,16 +577,23 @@ mod tests {
             enable: true,
         };
         record.command(0.05, 42, &command, 0.04, Some(&Rejection::NotController { seq: 1 }));
+        // A flood of refusals: only the second's budget is recorded.
+        for k in 0..200 {
+            let refusal = Rejection::NotController { seq: 2 + k };
+            record.command(0.06 + 1e-4 * k as f64, 42, &command, 0.04, Some(&refusal));
+        }
+        // An applied command is always recorded, budget or not.
+        record.command(0.09, 7, &command, 0.085, None);
         let stats = record.finish();
         assert_eq!((stats.dropped, stats.error.as_deref()), (0, None), "{stats}");
         let bytes = std::fs::read(&path).unwrap();
         let mut counts = std::collections::BTreeMap::<String, usize>::new();
-        let mut refused = None;
+        let mut refused = Vec::new();
         for m in teleop_record::mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
             if m.channel.topic == "/robot/command" {
                 let c: teleop::Command = serde_json::from_slice(&m.data).unwrap();
-                refused = c.refused;
+                refused.push(c.refused);
             }
             *counts.entry(m.channel.topic.clone()).or_default() += 1;
         }
@@ -542,10 +602,19 @@ mod tests {
         assert_eq!(count("/robot/dap"), 1);
         assert_eq!(
             (count("/robot/feedback"), count("/robot/pose"), count("/robot/tf")),
-            (3, 3, 3)
+            (3, 3, 1 + 3),
         );
         assert_eq!(count("/robot/truth"), 3);
         assert_eq!(count("/robot/link"), 1, "10 Hz: once in 40 ms");
-        assert!(refused.is_some_and(|r| r.contains("not the controller") || r.contains("controller")));
+        assert_eq!(
+            refused.len(),
+            REFUSALS_PER_S as usize + 1,
+            "the budget, and the applied command"
+        );
+        assert_eq!(
+            refused[0].as_deref(),
+            Some("command 1 from a session that is not the controller")
+        );
+        assert_eq!(refused.last(), Some(&None), "the applied command");
     }
 }
