@@ -270,11 +270,9 @@ pub fn operator_link() -> Schema {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_record::schema::conforms;
 
     fn check<T: Serialize>(schema: Schema, sample: &T) {
-        let value = serde_json::to_value(sample).unwrap();
-        conforms(&schema.value(), &value).unwrap_or_else(|e| panic!("{}: {e}\n{value}", schema.name));
+        schema.assert_conforms(sample);
     }
 
     #[test]

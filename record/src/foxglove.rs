@@ -295,11 +295,9 @@ fn pose(description: &str) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::schema::conforms;
 
     fn check<T: Serialize>(schema: Schema, sample: &T) {
-        let value = serde_json::to_value(sample).unwrap();
-        conforms(&schema.value(), &value).unwrap_or_else(|e| panic!("{}: {e}", schema.name));
+        schema.assert_conforms(sample);
         assert_eq!(schema.value()["title"], schema.name);
     }
 

@@ -26,6 +26,16 @@ impl Schema {
         }
     }
 
+    /// Panics, naming the schema, the path and the value, unless `sample`
+    /// serializes to a value that conforms: for tests of every record
+    /// type against its schema.
+    pub fn assert_conforms<T: serde::Serialize>(&self, sample: &T) {
+        let value = serde_json::to_value(sample).unwrap_or(Value::Null);
+        if let Err(e) = conforms(&self.value(), &value) {
+            panic!("{}: {e}\n{value}", self.name);
+        }
+    }
+
     /// The schema as a JSON value.
     pub fn value(&self) -> Value {
         // `text` is always written from a `Value`, see `new`.

@@ -328,12 +328,10 @@ fn echo() -> Value {
 mod tests {
     use super::*;
     use crate::foxglove;
-    use crate::schema::conforms;
     use teleop_protocol::robot_to_operator::{CommandEcho, Counters, ImageFormat};
 
     fn check<T: Serialize>(schema: Schema, sample: &T) {
-        let value = serde_json::to_value(sample).unwrap();
-        conforms(&schema.value(), &value).unwrap_or_else(|e| panic!("{}: {e}\n{value}", schema.name));
+        schema.assert_conforms(sample);
     }
 
     #[test]

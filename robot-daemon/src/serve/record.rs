@@ -442,11 +442,9 @@ mod tests {
     use crate::core::impedance::VirtualDynamics;
     use crate::core::reference::Reference;
     use nalgebra::Point2;
-    use teleop_record::schema::conforms;
 
     fn check<T: Serialize>(schema: Schema, sample: &T) {
-        let value = serde_json::to_value(sample).unwrap();
-        conforms(&schema.value(), &value).unwrap_or_else(|e| panic!("{}: {e}\n{value}", schema.name));
+        schema.assert_conforms(sample);
     }
 
     fn plan(heading: f64) -> PlannedCycle {
