@@ -320,8 +320,11 @@ pub struct Scene {
     pub obstacles: Vec<Outline>,
 }
 
-/// An obstacle's outline, world frame (m).
+/// An obstacle's outline, world frame (m). Snake-case names, for the
+/// JSON of recordings and the dashboard (postcard encodes the variant's
+/// index, not its name).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Outline {
     /// A disc.
     Circle {

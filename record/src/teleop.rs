@@ -108,26 +108,9 @@ pub struct Scene {
     pub t_s: f64,
     /// The robot's true pose x, y (m), heading (rad), world frame.
     pub truth: [f64; 3],
-    /// The obstacles, world frame.
-    pub obstacles: Vec<Obstacle>,
-}
-
-/// An obstacle's outline in a [`Scene`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Obstacle {
-    /// A disc.
-    Circle {
-        /// Centre (m).
-        centre: [f32; 2],
-        /// Radius (m).
-        radius: f32,
-    },
-    /// A closed polygon.
-    Polygon {
-        /// Vertices in order (m).
-        points: Vec<[f32; 2]>,
-    },
+    /// The obstacles, world frame, as on the wire:
+    /// `{"circle": {"centre", "radius"}}` or `{"polygon": {"points"}}`.
+    pub obstacles: Vec<Outline>,
 }
 
 impl Scene {
@@ -136,17 +119,7 @@ impl Scene {
         Scene {
             t_s,
             truth: scene.truth,
-            obstacles: scene
-                .obstacles
-                .iter()
-                .map(|o| match o {
-                    Outline::Circle { centre, radius } => Obstacle::Circle {
-                        centre: *centre,
-                        radius: *radius,
-                    },
-                    Outline::Polygon { points } => Obstacle::Polygon { points: points.clone() },
-                })
-                .collect(),
+            obstacles: scene.obstacles.clone(),
         }
     }
 }
