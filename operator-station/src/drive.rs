@@ -292,8 +292,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
     let viewer = tokio::spawn(
         read_view_stream(connection.clone(), options.view.clone(), clock, record.clone()).in_current_span(),
     );
-    // Unbounded: only the operator's own key presses and pings feed it.
-    let (control_tx, control_rx) = mpsc::unbounded_channel();
+    let (control_tx, control_rx) = mpsc::channel(CONTROL_QUEUED);
     let writer = tokio::spawn(write_control(send, control_rx, clock).in_current_span());
     let listener = tokio::spawn(read_control(recv, link.clone(), clock, dashboard.clone()).in_current_span());
 
@@ -316,7 +315,7 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
                 link,
                 input,
                 haptic,
-                control: control_tx,
+                control: ControlOut::new(control_tx),
                 role,
                 status_line,
                 time_limit_s,
@@ -357,7 +356,7 @@ struct GppLoop {
     link: Arc<Mutex<Link>>,
     input: Box<dyn InputSource>,
     haptic: Box<dyn HapticSink>,
-    control: mpsc::UnboundedSender<up::Control>,
+    control: ControlOut,
     role: Role,
     status_line: bool,
     time_limit_s: Option<f64>,
@@ -398,19 +397,11 @@ fn gpp_loop(mut g: GppLoop) {
         g.haptic.render(&torque);
         let sample = g.input.sample(now_s, &view);
         let mut quit = sample.finished || g.time_limit_s.is_some_and(|limit| now_s >= limit);
+        g.control.flush();
         for action in &sample.actions {
             match action {
-                Action::EStop => {
-                    tracing::warn!("e-stop requested");
-                    let _ = g.control.send(up::Control::EStop);
-                }
-                Action::ResetEStop => {
-                    let _ = g.control.send(up::Control::ResetEStop);
-                }
-                Action::SetParams(params) => {
-                    let _ = g.control.send(up::Control::SetParams(params.clone()));
-                }
                 Action::Quit => quit = true,
+                other => g.control.push(other),
             }
         }
         if quit {
@@ -549,11 +540,69 @@ async fn read_view_stream(
 /// Ping period for the clock offset.
 const PING_PERIOD: Duration = Duration::from_secs(1);
 
-async fn write_control(
-    mut send: quinn::SendStream,
-    mut outgoing: mpsc::UnboundedReceiver<up::Control>,
-    clock: Instant,
-) {
+/// Control messages waiting for the control stream. The GPP thread never
+/// waits for room ([`ControlOut`]); each period adds at most an e-stop,
+/// the dashboard's resets and parameter changes (at most 64) and the
+/// `--input` source's few, and pings are made by the writer itself.
+const CONTROL_QUEUED: usize = 128;
+
+/// The GPP thread's end of the control stream; never blocks. When the
+/// queue is full (the stream is not keeping up), resets and parameter
+/// changes are dropped and logged, and an e-stop is owed: sent first as
+/// soon as there is room, with nothing queued before it meanwhile (a
+/// reset must never overtake or cancel it).
+struct ControlOut {
+    tx: mpsc::Sender<up::Control>,
+    estop_owed: bool,
+}
+
+impl ControlOut {
+    fn new(tx: mpsc::Sender<up::Control>) -> ControlOut {
+        ControlOut { tx, estop_owed: false }
+    }
+
+    /// Sends an owed e-stop if there is room now.
+    fn flush(&mut self) {
+        if self.estop_owed {
+            match self.tx.try_send(up::Control::EStop) {
+                Ok(()) | Err(mpsc::error::TrySendError::Closed(_)) => self.estop_owed = false,
+                Err(mpsc::error::TrySendError::Full(_)) => {}
+            }
+        }
+    }
+
+    /// Queues what `action` asks the robot for (`Quit` is the caller's).
+    fn push(&mut self, action: &Action) {
+        let message = match action {
+            Action::EStop => {
+                tracing::warn!("e-stop requested");
+                self.estop_owed = true;
+                self.flush();
+                if self.estop_owed {
+                    tracing::warn!("the control stream is not keeping up: the e-stop goes as soon as it does");
+                }
+                return;
+            }
+            Action::ResetEStop => up::Control::ResetEStop,
+            Action::SetParams(params) => up::Control::SetParams(params.clone()),
+            Action::Quit => return,
+        };
+        self.flush();
+        if self.estop_owed {
+            tracing::warn!(?message, "dropped: an e-stop waits for the control stream");
+            return;
+        }
+        match self.tx.try_send(message) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Full(message)) => {
+                tracing::warn!(?message, "the control stream is not keeping up: dropped");
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => {}
+        }
+    }
+}
+
+async fn write_control(mut send: quinn::SendStream, mut outgoing: mpsc::Receiver<up::Control>, clock: Instant) {
     let mut ping = tokio::time::interval(PING_PERIOD);
     let mut id = 0u32;
     loop {
@@ -650,4 +699,62 @@ pub fn status_line(s: &LinkStatus, t: &Torque, stick: &Stick) -> String {
         stick.x_m.x,
         stick.x_m.y,
     )
+}
+
+/// The GPP thread's end of the control stream. Protects against an e-stop
+/// lost to a full queue, a reset that overtakes it, and a GPP thread that
+/// waits for a stalled stream.
+#[cfg(test)]
+mod tests {
+    use teleop_protocol::operator_to_robot::SetParams;
+
+    use super::*;
+
+    fn params() -> Action {
+        Action::SetParams(SetParams {
+            method: Some("potential-field".into()),
+            gains: Vec::new(),
+        })
+    }
+
+    fn kinds(rx: &mut mpsc::Receiver<up::Control>) -> Vec<&'static str> {
+        std::iter::from_fn(|| rx.try_recv().ok())
+            .map(|m| match m {
+                up::Control::EStop => "estop",
+                up::Control::ResetEStop => "reset",
+                up::Control::SetParams(_) => "params",
+                _ => "other",
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_full_control_queue_keeps_the_estop_and_lets_nothing_overtake_it() {
+        let (tx, mut rx) = mpsc::channel(2);
+        let mut out = ControlOut::new(tx);
+        out.push(&params());
+        out.push(&params());
+        // Full: the e-stop is owed, never blocks, and a reset waits behind it.
+        out.push(&Action::EStop);
+        out.push(&Action::ResetEStop);
+        assert!(out.estop_owed);
+        assert_eq!(
+            kinds(&mut rx),
+            ["params", "params"],
+            "the reset asked for while it waited is dropped"
+        );
+        // Room: the e-stop goes first.
+        out.push(&params());
+        assert_eq!(kinds(&mut rx), ["estop", "params"]);
+        out.push(&Action::ResetEStop);
+        assert_eq!(kinds(&mut rx), ["reset"]);
+        // Room at the next period: flushed then.
+        out.push(&params());
+        out.push(&params());
+        out.push(&Action::EStop);
+        let _ = rx.try_recv();
+        out.flush();
+        assert!(!out.estop_owed);
+        assert_eq!(kinds(&mut rx), ["params", "estop"]);
+    }
 }

@@ -14,6 +14,7 @@ use teleop_protocol::robot_to_operator::{
     CameraFrame, Counters, Feedback, LimitsInfo, Outline, Periods, Scene, SonarInfo, Status, Welcome,
 };
 
+use super::input::Driver;
 use crate::haptics::Saturation;
 use crate::input::Stick;
 use crate::link::{Link, LinkStatus, Torque};
@@ -61,10 +62,33 @@ pub struct Hello {
     pub x_max: f64,
     /// `per_axis` or `preserve_direction`.
     pub saturation: &'static str,
-    /// The `--input` source besides the page.
+    /// The whole input: the `--input` source and the page.
     pub input: String,
+    /// The `--input` device's own name (`None`: `--input web`, the page
+    /// alone), for "driving from".
+    pub primary: Option<String>,
     /// A page's stick is released this long after its newest message (s).
     pub browser_stale_s: f64,
+}
+
+/// The avoidance parameters in use: the welcome's, until the robot
+/// applies others.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InUse {
+    /// The method.
+    pub method: String,
+    /// The gains, `[name, value]`.
+    pub gains: Vec<(String, f64)>,
+}
+
+impl InUse {
+    /// What `welcome` says is in use.
+    pub fn from_welcome(welcome: &Welcome) -> InUse {
+        InUse {
+            method: welcome.method.clone(),
+            gains: welcome.gains.clone(),
+        }
+    }
 }
 
 /// What the GPP thread did in its newest period: the torque it rendered
@@ -75,8 +99,8 @@ pub struct Period {
     pub torque: Torque,
     /// X_m and the deadman sent.
     pub stick: Stick,
-    /// Which source's stick that was (`None`: nobody held a deadman).
-    pub source: Option<String>,
+    /// Which source's stick that was.
+    pub source: Driver,
 }
 
 /// Where the session is.
@@ -168,8 +192,9 @@ pub struct State {
     pub x_m: [f64; 2],
     /// Deadman sent.
     pub deadman: bool,
-    /// Whose stick drove (`None`: nobody's).
-    pub source: Option<String>,
+    /// Whose stick drove: `primary` (the `--input` device), `browser` or
+    /// `nobody`.
+    pub source: Driver,
     /// Link health.
     pub link: LinkHealth,
     /// The robot's counters.
@@ -264,6 +289,8 @@ pub struct ErrorMessage {
     /// `"error"`.
     #[serde(rename = "type")]
     pub kind: &'static str,
+    /// Which refusal, for the page to act on ([`BadMessage::code`]).
+    pub code: &'static str,
     /// What was wrong and what is expected.
     pub error: String,
 }
@@ -273,13 +300,15 @@ impl ErrorMessage {
     pub fn new(bad: &BadMessage) -> ErrorMessage {
         ErrorMessage {
             kind: "error",
+            code: bad.code(),
             error: bad.to_string(),
         }
     }
 }
 
-/// The hello for `link`'s session, `input` being the `--input` source.
-pub fn hello(link: &Link, input: &str, methods: &[&str]) -> Hello {
+/// The hello for `link`'s session with `in_use` applied; `input` names
+/// the whole input, `primary` the `--input` device alone.
+pub fn hello(link: &Link, in_use: &InUse, input: &str, primary: Option<&str>, methods: &[&str]) -> Hello {
     let w = link.welcome();
     let h = link.haptics();
     Hello {
@@ -287,9 +316,9 @@ pub fn hello(link: &Link, input: &str, methods: &[&str]) -> Hello {
         robot: w.robot_name.clone(),
         session_id: format!("{:012x}", w.session_id),
         role: w.role.to_string(),
-        method: w.method.clone(),
+        method: in_use.method.clone(),
         methods: methods.iter().map(|m| m.to_string()).collect(),
-        gains: w.gains.clone(),
+        gains: in_use.gains.clone(),
         limits: w.limits,
         sonar: w.sonar,
         periods: w.periods,
@@ -300,12 +329,15 @@ pub fn hello(link: &Link, input: &str, methods: &[&str]) -> Hello {
             Saturation::PreserveDirection => "preserve_direction",
         },
         input: input.to_owned(),
+        primary: primary.map(str::to_owned),
         browser_stale_s: BROWSER_STALE_S,
     }
 }
 
 /// The state at `now_s`: `link` is `None` before the session opens. The
-/// map, the refused-message count and the page count are the caller's.
+/// map, the refused-message count and the page count are the caller's. A
+/// pose or twist with a number that is not finite is left out (JSON has
+/// no NaN: the page would get a null where it expects a number).
 pub fn state(now_s: f64, link: Option<&Link>, period: &Period, view: &ViewState, phase: Phase) -> State {
     let status = link.map(|l| l.status(now_s)).unwrap_or_default();
     let feedback = link.and_then(|l| l.last_feedback()).map(|(f, _)| f);
@@ -320,8 +352,8 @@ pub fn state(now_s: f64, link: Option<&Link>, period: &Period, view: &ViewState,
         phase,
         banner: banner(phase, role, &status),
         flags: feedback.map(|f| flag_names(f.status)).unwrap_or_default(),
-        pose: feedback.map(|f| f.pose),
-        twist: feedback.map(|f| f.twist),
+        pose: feedback.map(|f| f.pose).filter(|p| p.iter().all(|v| v.is_finite())),
+        twist: feedback.map(|f| f.twist).filter(|t| t.iter().all(|v| v.is_finite())),
         ranges: feedback.map(|f| f.ranges.clone()).unwrap_or_default(),
         collision_vectors: feedback.map(|f| f.collision_vectors.clone()).unwrap_or_default(),
         f_b: feedback.map_or([0.0; 2], |f| f.force),
@@ -330,7 +362,7 @@ pub fn state(now_s: f64, link: Option<&Link>, period: &Period, view: &ViewState,
         fade: period.torque.fade,
         x_m: [period.stick.x_m.x, period.stick.x_m.y],
         deadman: period.stick.deadman,
-        source: period.source.clone(),
+        source: period.source,
         link: LinkHealth {
             rtt_ms: status.rtt_ms,
             loss_up: status.loss_up,
@@ -486,6 +518,15 @@ pub struct MapDelta {
 }
 
 impl MapMemory {
+    /// Forgets everything for a new session; every page starts over (the
+    /// epoch moves on, so no page's cursor from before still fits).
+    pub fn restart(&mut self) {
+        *self = MapMemory {
+            epoch: self.epoch + 1,
+            ..MapMemory::default()
+        };
+    }
+
     /// Takes in `feedback` from a ring laid out as `sonar`; an older or
     /// repeated one (by seq) adds nothing, nor do numbers that are not.
     pub fn feed(&mut self, feedback: &Feedback, sonar: &SonarInfo) {
@@ -602,9 +643,14 @@ pub enum BadMessage {
         /// Left.
         y: f64,
     },
-    /// No robot to send parameters to yet.
-    #[error("no session with a robot yet: parameters cannot be sent")]
+    /// No open session to send a reset or parameters to (none yet, or it
+    /// ended): they are not kept for a later one.
+    #[error("no open session with a robot: a reset or parameters cannot be sent (nor are they kept)")]
     NoSession,
+    /// An e-stop with no open session: it is kept and goes out as soon as
+    /// one opens, but nothing has stopped yet.
+    #[error("E-STOP NOT SENT: no open session with a robot; it goes out as soon as one opens")]
+    EStopNotSent,
     /// A method the robot does not know.
     #[error("unknown avoidance method `{name}`: choose one of {known}")]
     UnknownMethod {
@@ -637,6 +683,33 @@ pub enum BadMessage {
     EmptyParams,
 }
 
+impl BadMessage {
+    /// A short name for the page: `malformed`, `binary`,
+    /// `stick_out_of_range`, `no_session`, `estop_not_sent`,
+    /// `unknown_method`, `unknown_gain`, `gain_not_finite`,
+    /// `too_many_gains` or `empty_params`.
+    pub fn code(&self) -> &'static str {
+        match self {
+            BadMessage::Malformed(_) => "malformed",
+            BadMessage::Binary => "binary",
+            BadMessage::StickOutOfRange { .. } => "stick_out_of_range",
+            BadMessage::NoSession => "no_session",
+            BadMessage::EStopNotSent => "estop_not_sent",
+            BadMessage::UnknownMethod { .. } => "unknown_method",
+            BadMessage::UnknownGain { .. } => "unknown_gain",
+            BadMessage::GainNotFinite { .. } => "gain_not_finite",
+            BadMessage::TooManyGains(_) => "too_many_gains",
+            BadMessage::EmptyParams => "empty_params",
+        }
+    }
+
+    /// The page sent something wrong (counted), rather than something
+    /// right at the wrong time.
+    pub fn is_page_fault(&self) -> bool {
+        !matches!(self, BadMessage::NoSession | BadMessage::EStopNotSent)
+    }
+}
+
 /// The JSON forms, before their numbers are checked.
 #[derive(Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
@@ -656,9 +729,14 @@ enum Wire {
     },
 }
 
-/// Reads one text message from a page. `welcome` (`None` before the
-/// session) names the gains, `methods` the methods a `params` may ask for.
-pub fn parse_browser(text: &str, welcome: Option<&Welcome>, methods: &[&str]) -> Result<BrowserMessage, BadMessage> {
+/// Reads one text message from a page. `gains` are the gains in use
+/// (`None`: no open session, when a reset or parameters are refused),
+/// `methods` the methods a `params` may ask for. An e-stop is always read.
+pub fn parse_browser(
+    text: &str,
+    gains: Option<&[(String, f64)]>,
+    methods: &[&str],
+) -> Result<BrowserMessage, BadMessage> {
     let wire: Wire = serde_json::from_str(text).map_err(|e| {
         let mut why = e.to_string();
         // The page's own text comes back in serde's message: keep it short.
@@ -680,9 +758,10 @@ pub fn parse_browser(text: &str, welcome: Option<&Welcome>, methods: &[&str]) ->
             }))
         }
         Wire::Estop => Ok(BrowserMessage::EStop),
-        Wire::ResetEstop => Ok(BrowserMessage::ResetEStop),
-        Wire::Params { method, gains } => {
-            let welcome = welcome.ok_or(BadMessage::NoSession)?;
+        Wire::ResetEstop => gains.map(|_| BrowserMessage::ResetEStop).ok_or(BadMessage::NoSession),
+        Wire::Params { method, gains: asked } => {
+            let known = gains.ok_or(BadMessage::NoSession)?;
+            let gains = asked;
             if method.is_none() && gains.is_empty() {
                 return Err(BadMessage::EmptyParams);
             }
@@ -698,15 +777,10 @@ pub fn parse_browser(text: &str, welcome: Option<&Welcome>, methods: &[&str]) ->
                 });
             }
             for (name, value) in &gains {
-                if !welcome.gains.iter().any(|(known, _)| known == name) {
+                if !known.iter().any(|(k, _)| k == name) {
                     return Err(BadMessage::UnknownGain {
                         name: teleop_protocol::printable_name(name),
-                        known: welcome
-                            .gains
-                            .iter()
-                            .map(|(n, _)| n.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", "),
+                        known: known.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", "),
                     });
                 }
                 if !value.is_finite() {
@@ -836,7 +910,7 @@ mod tests {
                 x_m: Vector2::new(0.5, -0.25),
                 deadman: true,
             },
-            source: Some("web".into()),
+            source: Driver::Browser,
         };
         let s = state(1.04, Some(&link), &period, &ViewState::default(), Phase::Open);
         assert_eq!(s.banner, Banner::Driving);
@@ -845,10 +919,7 @@ mod tests {
         assert_eq!(s.f_b, [-30.0, 0.0]);
         // K_b = 0.05: 1.5 > x_max = 1, cut to length 1.
         assert_eq!((s.tau, s.saturated, s.fade), ([-1.0, 0.0], true, 1.0));
-        assert_eq!(
-            (s.x_m, s.deadman, s.source.as_deref()),
-            ([0.5, -0.25], true, Some("web"))
-        );
+        assert_eq!((s.x_m, s.deadman, s.source), ([0.5, -0.25], true, Driver::Browser));
         assert_eq!(s.collision_vectors, vec![[0.5, 0.0]]);
         assert_eq!(s.flags, vec!["controlled"]);
         assert!((s.link.rtt_ms.unwrap() - 20.0).abs() < 1e-9);
@@ -858,6 +929,31 @@ mod tests {
         assert_eq!(json["type"], "state");
         assert_eq!(json["banner"], "driving");
         assert_eq!(json["phase"], "open");
+        assert_eq!(json["source"], "browser");
+        assert_eq!(serde_json::to_value(Driver::Primary).unwrap(), "primary");
+        assert_eq!(serde_json::to_value(Driver::Nobody).unwrap(), "nobody");
+    }
+
+    #[test]
+    fn a_pose_or_twist_that_is_not_finite_is_left_out() {
+        let mut link = Link::new(welcome(), HapticConfig::default(), 0.0);
+        link.on_feedback(
+            1.0,
+            Feedback {
+                twist: [f64::INFINITY, 0.0],
+                ..feedback(1, [f64::NAN, 2.0, 0.5], vec![1.0; 4])
+            },
+        );
+        let s = state(
+            1.01,
+            Some(&link),
+            &Period::default(),
+            &ViewState::default(),
+            Phase::Open,
+        );
+        assert_eq!((s.pose, s.twist), (None, None));
+        let json = serde_json::to_value(&s).unwrap();
+        assert!(json["pose"].is_null() && json["twist"].is_null(), "{json}");
     }
 
     #[test]
@@ -919,7 +1015,13 @@ mod tests {
     #[test]
     fn the_hello_names_the_robot_its_methods_and_gains() {
         let link = Link::new(welcome(), HapticConfig::default(), 0.0);
-        let h = hello(&link, "keyboard", &METHODS);
+        let h = hello(
+            &link,
+            &InUse::from_welcome(link.welcome()),
+            "keyboard and the dashboard",
+            Some("keyboard"),
+            &METHODS,
+        );
         let json = serde_json::to_value(&h).unwrap();
         assert_eq!(json["type"], "hello");
         assert_eq!(json["robot"], "robot");
@@ -932,6 +1034,18 @@ mod tests {
         assert_eq!(json["x_max"], 1.0);
         assert_eq!(json["saturation"], "preserve_direction");
         assert_eq!(json["browser_stale_s"], 0.3);
+        assert_eq!(json["primary"], "keyboard");
+        // Parameters the robot applied since its welcome are what is in use.
+        let applied = InUse {
+            method: "potential-field".into(),
+            gains: vec![("k_o".into(), 3.0)],
+        };
+        let h = hello(&link, &applied, "the dashboard", None, &METHODS);
+        assert_eq!(
+            (h.method.as_str(), h.gains.as_slice()),
+            ("potential-field", &applied.gains[..])
+        );
+        assert_eq!(serde_json::to_value(&h).unwrap()["primary"], serde_json::Value::Null);
     }
 
     fn frame(taken_us: u64) -> CameraFrame {
@@ -1131,7 +1245,12 @@ mod tests {
             Err(BadMessage::Malformed(_))
         ));
         assert_eq!(parse(r#"{"type":"estop"}"#), Ok(BrowserMessage::EStop));
-        assert_eq!(parse(r#"{"type":"reset_estop"}"#), Ok(BrowserMessage::ResetEStop));
+        // A reset needs an open session; an e-stop does not.
+        assert_eq!(parse(r#"{"type":"reset_estop"}"#), Err(BadMessage::NoSession));
+        assert_eq!(
+            parse_browser(r#"{"type":"reset_estop"}"#, Some(&[]), &METHODS),
+            Ok(BrowserMessage::ResetEStop)
+        );
         let e = parse(r#"{"type":"drive_faster"}"#).unwrap_err().to_string();
         assert!(e.contains("drive_faster") && e.contains("estop"), "{e}");
         for junk in ["", "null", "[]", "{}", "\"estop\"", "{\"type\":1}", &"x".repeat(10_000)] {
@@ -1143,7 +1262,7 @@ mod tests {
     #[test]
     fn params_name_a_known_method_and_the_robots_own_gains() {
         let w = welcome();
-        let parse = |t: &str| parse_browser(t, Some(&w), &METHODS);
+        let parse = |t: &str| parse_browser(t, Some(&w.gains), &METHODS);
         assert_eq!(
             parse(r#"{"type":"params","method":"potential-field","gains":[["k_o",20.5]]}"#),
             Ok(BrowserMessage::Params(SetParams {
@@ -1177,7 +1296,14 @@ mod tests {
             Err(BadMessage::NoSession)
         );
         let json = serde_json::to_string(&ErrorMessage::new(&BadMessage::EmptyParams)).unwrap();
-        assert!(json.starts_with(r#"{"type":"error","error":"#), "{json}");
+        assert!(
+            json.starts_with(r#"{"type":"error","code":"empty_params","error":"#),
+            "{json}"
+        );
+        let not_sent = ErrorMessage::new(&BadMessage::EStopNotSent);
+        assert_eq!(not_sent.code, "estop_not_sent");
+        assert!(not_sent.error.starts_with("E-STOP NOT SENT"), "{}", not_sent.error);
+        assert!(!BadMessage::EStopNotSent.is_page_fault() && BadMessage::EmptyParams.is_page_fault());
     }
 
     #[test]

@@ -1,6 +1,11 @@
 //! The dashboard's HTTP glue (axum): the page's three files, embedded, and
 //! the WebSocket `/ws` that sends each page the dashboard's messages at
 //! 25 Hz and hands what the page sends to the [`Dashboard`].
+//!
+//! Each page's socket is split: its reader hands every message to the
+//! dashboard as it arrives, whatever its writer is waiting for (a page
+//! that takes its messages slowly still has its e-stop read at once, and
+//! its sticks stamped when they arrive, not when a send is done).
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -11,7 +16,8 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
-use tokio::task::JoinHandle;
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+use tokio::sync::{mpsc, watch};
 
 use super::Dashboard;
 use super::core::{BadMessage, ErrorMessage, origin_allowed};
@@ -29,11 +35,17 @@ pub const STATE_HZ: f64 = 25.0;
 const SEND_TIMEOUT: Duration = Duration::from_secs(2);
 /// Largest message a page may send (bytes).
 const MAX_PAGE_MESSAGE: usize = 16 * 1024;
+/// Error answers waiting for a page's writer; more are dropped (the page
+/// is sending junk faster than it reads).
+const ERRORS_QUEUED: usize = 8;
+/// How long a stopping server waits for its HTTP connections to finish.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
-/// The running server; stops when dropped.
+/// The running server. Dropped, it stops listening and closes every
+/// page's connection.
 pub struct WebServer {
     addr: SocketAddr,
-    task: JoinHandle<()>,
+    shutdown: watch::Sender<bool>,
 }
 
 impl WebServer {
@@ -50,7 +62,9 @@ impl WebServer {
 
 impl Drop for WebServer {
     fn drop(&mut self) {
-        self.task.abort();
+        // The accept loop, the HTTP connections and every page's loop
+        // watch this; axum runs them in tasks of their own.
+        self.shutdown.send_replace(true);
     }
 }
 
@@ -93,14 +107,33 @@ pub async fn start(listen: SocketAddr, dashboard: Dashboard) -> Result<WebServer
             "/style.css",
             get(|| async { asset("text/css; charset=utf-8", STYLE_CSS) }),
         )
-        .route("/ws", get(upgrade))
-        .with_state(Shared { dashboard, loopback });
-    let task = tokio::spawn(async move {
-        if let Err(e) = axum::serve(listener, app).await {
-            tracing::warn!(error = %e, "the dashboard server stopped");
+        .route("/ws", get(upgrade));
+    let (shutdown, stop) = watch::channel(false);
+    let app = app.with_state(Shared {
+        dashboard,
+        loopback,
+        stop: stop.clone(),
+    });
+    tokio::spawn(async move {
+        let mut graceful = stop.clone();
+        let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
+            let _ = graceful.wait_for(|stop| *stop).await;
+        });
+        let mut deadline = stop;
+        let forced = async move {
+            let _ = deadline.wait_for(|stop| *stop).await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        };
+        tokio::select! {
+            served = serve => {
+                if let Err(e) = served {
+                    tracing::warn!(error = %e, "the dashboard server stopped");
+                }
+            }
+            () = forced => tracing::debug!("the dashboard's HTTP connections did not finish in time"),
         }
     });
-    let server = WebServer { addr, task };
+    let server = WebServer { addr, shutdown };
     // The keyboard input may have the terminal in raw mode: CR LF there.
     let end = if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
         "\r\n"
@@ -115,6 +148,8 @@ pub async fn start(listen: SocketAddr, dashboard: Dashboard) -> Result<WebServer
 struct Shared {
     dashboard: Dashboard,
     loopback: bool,
+    /// True once the server stops.
+    stop: watch::Receiver<bool>,
 }
 
 fn asset(content_type: &'static str, body: &'static str) -> Response {
@@ -144,76 +179,199 @@ async fn upgrade(State(shared): State<Shared>, headers: HeaderMap, ws: WebSocket
         )
             .into_response();
     }
-    let dashboard = shared.dashboard;
+    let Shared { dashboard, stop, .. } = shared;
     ws.max_message_size(MAX_PAGE_MESSAGE)
         .max_frame_size(MAX_PAGE_MESSAGE)
-        .on_upgrade(move |socket| page(socket, dashboard))
+        .on_upgrade(move |socket: WebSocket| {
+            let (sink, stream) = socket.split();
+            page(sink, stream, dashboard, stop)
+        })
 }
 
-/// One page, until it goes.
-async fn page(mut socket: WebSocket, dashboard: Dashboard) {
+/// One page, until it goes, its socket fails or the server stops: the
+/// reader and the writer run side by side, so a send that waits (up to
+/// [`SEND_TIMEOUT`]) never keeps a message from being read.
+async fn page<W, R>(mut sink: W, mut stream: R, dashboard: Dashboard, mut stop: watch::Receiver<bool>)
+where
+    W: Sink<Message> + Unpin,
+    R: Stream<Item = Result<Message, axum::Error>> + Unpin,
+{
     let (mut client, _guard) = dashboard.connect();
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / STATE_HZ));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    loop {
-        tokio::select! {
-            incoming = socket.recv() => {
-                let refused = match incoming {
-                    Some(Ok(Message::Text(text))) => dashboard.handle_text(text.as_str()).err(),
-                    Some(Ok(Message::Binary(_))) => {
-                        dashboard.count_bad();
-                        Some(BadMessage::Binary)
-                    }
-                    Some(Ok(Message::Ping(_) | Message::Pong(_))) => None,
-                    Some(Ok(Message::Close(_))) | None => break,
-                    Some(Err(e)) => {
-                        // Oversized or broken frames end up here too.
-                        tracing::debug!(error = %e, "dashboard page connection failed");
-                        break;
-                    }
-                };
-                if let Some(bad) = refused {
-                    tracing::debug!(error = %bad, "refused a dashboard message");
-                    if let Ok(text) = serde_json::to_string(&ErrorMessage::new(&bad))
-                        && !send(&mut socket, text).await
-                    {
-                        break;
-                    }
+    let id = client.id();
+    let (errors_tx, mut errors_rx) = mpsc::channel::<String>(ERRORS_QUEUED);
+    let reader = async {
+        while let Some(incoming) = stream.next().await {
+            let refused = match incoming {
+                Ok(Message::Text(text)) => dashboard.handle_text(id, text.as_str()).err(),
+                Ok(Message::Binary(_)) => {
+                    dashboard.count_bad();
+                    Some(BadMessage::Binary)
                 }
-            }
-            _ = tick.tick() => {
-                let mut ok = true;
-                for text in dashboard.outgoing(&mut client) {
-                    ok = send(&mut socket, text).await;
-                    if !ok {
-                        break;
-                    }
+                Ok(Message::Ping(_) | Message::Pong(_)) => None,
+                Ok(Message::Close(_)) => return,
+                Err(e) => {
+                    // Oversized or broken frames end up here too.
+                    tracing::debug!(error = %e, "dashboard page connection failed");
+                    return;
                 }
-                if !ok {
-                    break;
+            };
+            if let Some(bad) = refused {
+                tracing::debug!(error = %bad, "refused a dashboard message");
+                if let Ok(text) = serde_json::to_string(&ErrorMessage::new(&bad)) {
+                    // Never waits: a page that sends junk faster than it
+                    // reads misses some answers.
+                    let _ = errors_tx.try_send(text);
                 }
             }
         }
+    };
+    let writer = async {
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / STATE_HZ));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            let texts = tokio::select! {
+                _ = tick.tick() => dashboard.outgoing(&mut client),
+                Some(text) = errors_rx.recv() => vec![text],
+            };
+            for text in texts {
+                if !send(&mut sink, text).await {
+                    return;
+                }
+            }
+        }
+    };
+    tokio::select! {
+        () = reader => {}
+        () = writer => {}
+        _ = stop.wait_for(|stop| *stop) => {}
     }
 }
 
 /// Sends one text; false if the page is gone or takes too long.
-async fn send(socket: &mut WebSocket, text: String) -> bool {
+async fn send<W: Sink<Message> + Unpin>(sink: &mut W, text: String) -> bool {
     matches!(
-        tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::text(text))).await,
+        tokio::time::timeout(SEND_TIMEOUT, sink.send(Message::text(text))).await,
         Ok(Ok(()))
     )
 }
 
 /// The server over real loopback sockets, without a browser (that is
-/// `tests/tests/dashboard_browser.rs`). Protects against assets served
-/// without their types or policy, and a WebSocket that another site's page
-/// could open in the operator's browser.
+/// `tests/tests/dashboard_browser.rs`), and one page's loop over a socket
+/// that takes nothing. Protects against assets served without their types
+/// or policy, a WebSocket that another site's page could open in the
+/// operator's browser, a page whose slow socket keeps its e-stop unread,
+/// and pages that outlive the server.
 #[cfg(test)]
 mod tests {
+    use std::pin::Pin;
+    use std::task::{Context, Poll};
+    use std::time::Instant;
+
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
     use super::*;
+    use crate::view::SharedView;
+    use crate::web::testing;
+
+    /// A socket whose sends never finish: a page that reads nothing.
+    struct Stuck;
+
+    impl Sink<Message> for Stuck {
+        type Error = std::convert::Infallible;
+
+        fn poll_ready(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Pending
+        }
+
+        fn start_send(self: Pin<&mut Self>, _: Message) -> Result<(), Self::Error> {
+            Ok(())
+        }
+
+        fn poll_flush(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Pending
+        }
+
+        fn poll_close(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Pending
+        }
+    }
+
+    #[tokio::test]
+    async fn a_page_whose_socket_takes_nothing_still_has_its_estop_read() {
+        let d = Dashboard::new();
+        d.attach(testing::link(), Instant::now(), SharedView::default());
+        let (tx, mut rx) = mpsc::unbounded_channel::<Result<Message, axum::Error>>();
+        let stream = futures_util::stream::poll_fn(move |cx| rx.poll_recv(cx));
+        let (_stop_tx, stop) = watch::channel(false);
+        let served = tokio::spawn(page(Stuck, stream, d.clone(), stop));
+        // The writer is stuck in its first send by now.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        tx.send(Ok(Message::text(r#"{"type":"estop"}"#)))
+            .expect("the page reads");
+        // The page ends when its writer gives up (SEND_TIMEOUT); its reader
+        // read the e-stop long before.
+        tokio::time::timeout(Duration::from_secs(30), served)
+            .await
+            .expect("the page gives up on its socket")
+            .expect("no panic");
+        assert!(d.lock().estop_pending, "the e-stop was not read while a send waited");
+        assert_eq!(d.0.clients.load(std::sync::atomic::Ordering::Relaxed), 0);
+        drop(tx);
+    }
+
+    #[tokio::test]
+    async fn a_stopped_server_closes_every_page() {
+        let d = Dashboard::new();
+        let server = start(SocketAddr::from(([127, 0, 0, 1], 0)), d.clone())
+            .await
+            .expect("serve");
+        let addr = server.local_addr();
+        let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+        s.write_all(upgrade_request(addr, &format!("http://{addr}")).as_bytes())
+            .await
+            .expect("write");
+        // The head, then the page's first messages.
+        let mut got = Vec::new();
+        let mut buf = vec![0u8; 64 * 1024];
+        let served = async {
+            loop {
+                let head_end = got.windows(4).position(|w| w == b"\r\n\r\n");
+                if head_end.is_some_and(|end| got.len() > end + 4 + 2) {
+                    break;
+                }
+                match s.read(&mut buf).await {
+                    Ok(0) | Err(_) => panic!("closed early: {}", String::from_utf8_lossy(&got)),
+                    Ok(n) => got.extend_from_slice(&buf[..n]),
+                }
+            }
+        };
+        tokio::time::timeout(Duration::from_secs(20), served)
+            .await
+            .expect("the page is served");
+        assert!(got.starts_with(b"HTTP/1.1 101"), "{}", String::from_utf8_lossy(&got));
+        assert_eq!(d.0.clients.load(std::sync::atomic::Ordering::Relaxed), 1);
+
+        drop(server);
+        let closed = async {
+            loop {
+                match s.read(&mut buf).await {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {}
+                }
+            }
+        };
+        tokio::time::timeout(Duration::from_secs(20), closed)
+            .await
+            .expect("the page's connection closes when the server stops");
+        let gone = async {
+            while d.0.clients.load(std::sync::atomic::Ordering::Relaxed) > 0 {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        };
+        tokio::time::timeout(Duration::from_secs(20), gone)
+            .await
+            .expect("the page's loop ends");
+    }
 
     /// The response head (status line and headers) to `request`.
     async fn head(addr: SocketAddr, request: String) -> String {

@@ -24,10 +24,14 @@ const S = {
   mapZoom: 70,
   view: null,
   dirty: true,
+  /** An e-stop that went nowhere: {why, at} (performance.now() ms). */
+  estopNotSent: null,
 };
 
 const HISTORY_S = 30;
 const SEND_HZ = 30;
+/** How long "E-STOP NOT SENT" stays up unless an e-stop is seen latched (ms). */
+const NOT_SENT_SHOWN_MS = 15000;
 
 // ---- the link to operator-station ----------------------------------------
 
@@ -77,7 +81,10 @@ function receive(m) {
     case 'scene': S.scene = m; S.dirty = true; break;
     case 'params_applied': onApplied(m); break;
     case 'refused': answer(`refused by the robot: ${m.reason}`, 'bad'); break;
-    case 'error': answer(`not sent: ${m.error}`, 'bad'); break;
+    case 'error':
+      if (m.code === 'estop_not_sent') estopNotSent('no robot session: it goes out once one opens', m.error);
+      else answer(`not sent: ${m.error}`, 'bad');
+      break;
     default: break;
   }
 }
@@ -88,6 +95,9 @@ function onHello(h) {
   S.echoes = [];
   S.history = [];
   S.camera = null;
+  // The server sends this session's scene, if it has one, after the hello;
+  // another robot's walls must not stay on the map.
+  S.scene = null;
   document.body.classList.remove('has-camera');
   $('robot').textContent = h.robot;
   $('method').textContent = `${h.role} · session ${h.session_id}`;
@@ -97,7 +107,19 @@ function onHello(h) {
   S.dirty = true;
 }
 
+/** `a` if it is an array of `n` finite numbers, else null. */
+function finite(a, n) {
+  return Array.isArray(a) && a.length === n && a.every(Number.isFinite) ? a : null;
+}
+
 function onState(s) {
+  // Numbers the drawing can trust: a vector with a null in it (JSON has no
+  // NaN) is none, or zero.
+  s.pose = finite(s.pose, 3);
+  s.twist = finite(s.twist, 2);
+  for (const k of ['f_b', 'tau', 'x_m']) s[k] = finite(s[k], 2) || [0, 0];
+  s.ranges = Array.isArray(s.ranges) ? s.ranges : [];
+  s.collision_vectors = (Array.isArray(s.collision_vectors) ? s.collision_vectors : []).filter((c) => finite(c, 2));
   S.state = s;
   S.lastStateAt = performance.now();
   S.updates += 1;
@@ -122,12 +144,14 @@ function onState(s) {
   b.updates = String(S.updates);
   b.status = s.banner;
   b.source = s.source || '';
+  if (S.estopNotSent && s.banner === 'e_stop') estopSent();
   if (s.pose) {
     b.poseX = s.pose[0].toFixed(4);
     b.poseY = s.pose[1].toFixed(4);
     b.heading = s.pose[2].toFixed(4);
   }
   b.speed = s.twist ? Math.abs(s.twist[0]).toFixed(4) : '';
+  b.turn = s.twist ? Math.abs(s.twist[1]).toFixed(4) : '';
   rumble(s);
   S.dirty = true;
 }
@@ -163,6 +187,7 @@ const BANNERS = {
   stalled: ['DASHBOARD STALLED', 'no update from operator-station for a while', 'b-offline'],
   connecting: ['CONNECTING', 'waiting for the robot…', 'b-idle'],
   ended: ['SESSION ENDED', 'the session with the robot is over', 'b-idle'],
+  estop_not_sent: ['E-STOP NOT SENT', 'the robot was not stopped', 'b-estop'],
   e_stop: ['E-STOP', 'latched: the robot stays stopped until RESET (R)', 'b-estop'],
   shutting_down: ['SHUTTING DOWN', 'the robot daemon is stopping the robot', 'b-stop'],
   no_feedback: ['NO FEEDBACK', 'nothing from the robot: it brakes by its watchdog', 'b-stop'],
@@ -175,6 +200,10 @@ const BANNERS = {
 };
 
 function bannerKey() {
+  if (S.estopNotSent) {
+    if (performance.now() - S.estopNotSent.at < NOT_SENT_SHOWN_MS) return 'estop_not_sent';
+    estopSent();
+  }
   if (!S.connected) return 'offline';
   if (!S.state) return 'connecting';
   if (performance.now() - S.lastStateAt > 1000) return 'stalled';
@@ -189,13 +218,17 @@ function drawBanner() {
   if (key === 'driving' && s) {
     const speed = s.twist ? `${fmt(s.twist[0], 2)} m/s` : '';
     detail = `${speed} · stick from ${sourceName(s.source)}`;
+  } else if (key === 'estop_not_sent') {
+    detail = S.estopNotSent.why;
   } else if (key === 'no_feedback' && s && s.link.feedback_age_s != null) {
     detail = `nothing from the robot for ${fmt(s.link.feedback_age_s, 1)} s: it brakes by its watchdog`;
   }
   $('banner-word').textContent = word;
   $('banner-sub').textContent = detail;
+  $('banner-sub').title = detail;
   $('banner').className = cls;
   if (!S.connected) document.body.dataset.status = 'offline';
+  document.body.dataset.estopNotSent = S.estopNotSent ? 'true' : 'false';
   const chips = (s ? s.flags.join() : '') + (s ? s.bad_messages : '');
   if (chips !== S.chips) {
     S.chips = chips;
@@ -227,7 +260,7 @@ function drawFlags(s) {
 
 function sourceName(source) {
   if (source === 'browser') return 'dashboard';
-  if (source === 'input') return S.hello ? S.hello.input.split(' and the dashboard')[0].split(' (')[0] : '--input';
+  if (source === 'primary') return S.hello && S.hello.primary ? S.hello.primary.split(' (')[0] : '--input';
   return 'nobody';
 }
 
@@ -844,9 +877,26 @@ function keyStick() {
 }
 
 function estop() {
-  send({ type: 'estop' });
+  if (send({ type: 'estop' })) {
+    // operator-station answers `estop_not_sent` if no session is open.
+    estopSent();
+  } else {
+    estopNotSent('no link to operator-station: nothing was sent');
+  }
   const b = $('estop');
   b.blur();
+}
+
+/** An e-stop went nowhere (or only waits for a session): say so, biggest. */
+function estopNotSent(why, full) {
+  S.estopNotSent = { why, at: performance.now() };
+  answer(full || `E-STOP NOT SENT: ${why}`, 'bad');
+  S.dirty = true;
+}
+
+function estopSent() {
+  S.estopNotSent = null;
+  S.dirty = true;
 }
 
 function resetEstop() {
@@ -901,6 +951,15 @@ function gamepad() {
   return null;
 }
 
+/**
+ * The operator is looking at this page. A gamepad is read by every tab
+ * whatever has the focus, and background tabs still tick (about once a
+ * second): only the page in front may drive with it.
+ */
+function inFront() {
+  return document.visibilityState === 'visible' && document.hasFocus();
+}
+
 /** Reads the keys and the gamepad; sends the stick (30 Hz while held, once on release). */
 function tickInput() {
   let stick = null;
@@ -911,9 +970,10 @@ function tickInput() {
   if (p) {
     const dead = (v) => (Math.abs(v) < 0.12 ? 0 : v);
     const a = p.buttons[0] && p.buttons[0].pressed;
-    if (!stick && a) {
+    if (!stick && a && inFront()) {
       stick = { x: clamp(-dead(p.axes[1] || 0), -1, 1), y: clamp(-dead(p.axes[0] || 0), -1, 1), deadman: true };
     }
+    // B e-stops from any tab, in front or not: stopping is always safe.
     const b = !!(p.buttons[1] && p.buttons[1].pressed);
     if (b && !pad.estop) estop();
     pad.estop = b;
