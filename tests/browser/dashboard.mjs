@@ -1,10 +1,15 @@
 // Drives the operator dashboard in headless Chromium (Debian's
 // /usr/bin/chromium, or $CHROMIUM), as an operator would: waits for the
-// page to connect and the state to flow, holds ArrowUp for 3 s and checks
-// the robot drove forward, presses Space and checks the e-stop latched and
-// the robot stopped (with ArrowUp still held), resets it with R, and saves
-// screenshots. Run by tests/tests/dashboard_browser.rs against
-// `operator-station demo --input web`.
+// page to connect and the state to flow; holds ArrowUp for 3 s and checks
+// the robot drove forward, then lets go and checks it stops; holds it
+// again, presses Space and checks the e-stop latched and the robot stopped
+// (with ArrowUp still held), resets it with R and checks it is ready; holds
+// a key on a second page and closes that page, and checks the robot stops;
+// turns with a (fake) gamepad on a third page and checks that the pad
+// stops driving once its page loses the focus or is hidden; and presses
+// Space with the page's link cut and checks it says "E-STOP NOT SENT".
+// Saves screenshots. Run by tests/tests/dashboard_browser.rs against the
+// demo with `--input web`.
 //
 //   node dashboard.mjs URL SCREENSHOT.png
 //
@@ -26,6 +31,9 @@ function fail(why) {
 
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
+/** Standing still: the commanded speed and turn rate this small count as zero. */
+const STILL = 0.02;
+
 const browser = await chromium.launch({
   executablePath,
   // As root in a container: no sandbox; and nothing that calls home.
@@ -42,39 +50,50 @@ const browser = await chromium.launch({
 });
 let code = 0;
 try {
-  const page = await browser.newPage({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
+  const context = await browser.newContext({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
   const problems = [];
-  page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
-  page.on('console', (m) => {
-    if (m.type() === 'error') problems.push(`console error: ${m.text()}`);
-  });
-  page.on('requestfailed', (r) => problems.push(`request failed: ${r.url()}`));
+  const watch = (p, name) => {
+    p.on('pageerror', (e) => problems.push(`${name}: page error: ${e.message}`));
+    p.on('console', (m) => {
+      if (m.type() === 'error') problems.push(`${name}: console error: ${m.text()}`);
+    });
+    p.on('requestfailed', (r) => problems.push(`${name}: request failed: ${r.url()}`));
+  };
+  const page = await context.newPage();
+  watch(page, 'page');
   await page.goto(url);
 
-  const hooks = () =>
-    page.evaluate(() => {
+  const hooksOf = (p) =>
+    p.evaluate(() => {
       const d = document.body.dataset;
+      const num = (v) => (v === undefined || v === '' ? null : Number(v));
       return {
         connected: d.connected === 'true',
         status: d.status,
         updates: Number(d.updates || 0),
-        x: d.poseX === undefined ? null : Number(d.poseX),
-        y: d.poseY === undefined ? null : Number(d.poseY),
-        heading: d.heading === undefined ? null : Number(d.heading),
-        speed: d.speed === undefined || d.speed === '' ? null : Number(d.speed),
+        x: num(d.poseX),
+        y: num(d.poseY),
+        heading: num(d.heading),
+        speed: num(d.speed),
+        turn: num(d.turn),
         source: d.source,
+        estopNotSent: d.estopNotSent === 'true',
+        banner: document.getElementById('banner-word').textContent,
       };
     });
-  const waitFor = async (what, test, timeoutMs) => {
+  const hooks = () => hooksOf(page);
+  const waitFor = async (what, test, timeoutMs, p = page) => {
     const until = Date.now() + timeoutMs;
-    let h = await hooks();
+    let h = await hooksOf(p);
     while (!test(h)) {
       if (Date.now() > until) fail(`${what}: not within ${timeoutMs / 1000} s (page: ${JSON.stringify(h)})`);
       await sleep(100);
-      h = await hooks();
+      h = await hooksOf(p);
     }
     return h;
   };
+  const still = (h) => h.speed !== null && h.speed < STILL && h.turn !== null && h.turn < STILL;
+  const ready = (h) => h.status === 'deadman_released' || h.status === 'driving';
 
   // Connected, and the state flows with a pose in it.
   await waitFor('the page connects', (h) => h.connected, 15000);
@@ -101,7 +120,14 @@ try {
   if (!(forward > 0.3)) fail(`the robot went ${forward.toFixed(3)} m forward in 3 s with ArrowUp held (want > 0.3)`);
   console.log(`drove ${forward.toFixed(2)} m forward`);
 
-  // E-stop with the stick still held: the robot stops and stays stopped.
+  // Letting go stops it.
+  await page.keyboard.up('ArrowUp');
+  await waitFor('the robot stops when ArrowUp is released', (h) => still(h) && h.status === 'deadman_released', 2000);
+  console.log('released: robot stopped');
+
+  // E-stop with the stick held: the robot stops and stays stopped.
+  await page.keyboard.down('ArrowUp');
+  await waitFor('ArrowUp held again drives', (h) => h.status === 'driving', 3000);
   await page.keyboard.press('Space');
   await waitFor('the e-stop shows', (h) => h.status === 'e_stop', 2000);
   await waitFor('the robot stops', (h) => h.speed !== null && h.speed < 0.01, 2500);
@@ -115,9 +141,70 @@ try {
   await page.keyboard.up('ArrowUp');
   await page.screenshot({ path: shot });
 
-  // Reset: the e-stop clears.
+  // Reset: the robot is ready to drive again (not merely "not e-stopped":
+  // offline or ended would be that too).
   await page.keyboard.press('KeyR');
-  await waitFor('the e-stop resets', (h) => h.status !== 'e_stop', 3000);
+  await waitFor('the e-stop resets to ready', ready, 3000);
+  console.log('reset: ready');
+
+  // A second page holds ArrowDown and drives; closed while held, it stops.
+  const second = await context.newPage();
+  watch(second, 'second page');
+  await second.goto(url);
+  await waitFor('the second page connects', (h) => h.connected && h.x !== null, 15000, second);
+  await second.keyboard.down('ArrowDown');
+  await waitFor('the second page drives', (h) => h.status === 'driving' && h.speed > 0.05, 3000);
+  await second.close();
+  await waitFor('the robot stops when the page holding the key closes', (h) => still(h) && ready(h), 2000);
+  console.log('second page closed while held: robot stopped');
+
+  // A gamepad (a fake one: headless has none) drives only while its page
+  // is in front: A held, left stick left, a turn on the spot.
+  const third = await context.newPage();
+  watch(third, 'gamepad page');
+  await third.addInitScript(() => {
+    const pad = {
+      id: 'fake pad',
+      index: 0,
+      connected: true,
+      mapping: 'standard',
+      timestamp: 0,
+      axes: [-0.6, 0, 0, 0],
+      buttons: Array.from({ length: 16 }, (_, i) => ({ pressed: i === 0, touched: i === 0, value: i === 0 ? 1 : 0 })),
+      vibrationActuator: null,
+    };
+    navigator.getGamepads = () => [pad];
+    window.__away = { focus: false, hidden: false };
+    const hasFocus = Document.prototype.hasFocus;
+    Document.prototype.hasFocus = function () {
+      return !window.__away.focus && hasFocus.call(this);
+    };
+    Object.defineProperty(Document.prototype, 'visibilityState', {
+      configurable: true,
+      get: () => (window.__away.hidden ? 'hidden' : 'visible'),
+    });
+  });
+  await third.goto(url);
+  await third.bringToFront();
+  await waitFor('the gamepad page connects', (h) => h.connected && h.x !== null, 15000, third);
+  const turning = (h) => h.status === 'driving' && h.source === 'browser' && h.turn > 0.1;
+  await waitFor('the gamepad turns the robot', turning, 3000);
+  await third.evaluate(() => { window.__away.focus = true; });
+  await waitFor('the robot stops when the gamepad page loses the focus', (h) => still(h) && ready(h), 2000);
+  await third.evaluate(() => { window.__away.focus = false; });
+  await waitFor('the gamepad turns the robot again', turning, 3000);
+  await third.evaluate(() => { window.__away.hidden = true; });
+  await waitFor('the robot stops when the gamepad page is hidden', (h) => still(h) && ready(h), 2000);
+  await third.close();
+  console.log('gamepad: drives in front, not when unfocused or hidden');
+
+  // An e-stop that cannot be sent says so, biggest.
+  await page.bringToFront();
+  await page.evaluate(() => S.ws.close());
+  await page.keyboard.press('Space');
+  const unsent = await waitFor('E-STOP NOT SENT shows', (h) => h.estopNotSent, 1000);
+  if (unsent.banner !== 'E-STOP NOT SENT') fail(`the banner says ${unsent.banner}, not E-STOP NOT SENT`);
+  console.log('an e-stop with no link: E-STOP NOT SENT');
 
   if (problems.length) fail(problems.join('; '));
   console.log(`screenshots: ${shot}, ${drivingShot}`);

@@ -1,19 +1,24 @@
-//! The operator's dashboard in a real browser: `operator-station demo
-//! --input web` with the page open in headless Chromium, driven by
-//! `tests/browser/dashboard.mjs` (playwright-core): the page connects and
-//! the state flows, ArrowUp held drives the robot forward, Space e-stops
-//! it (and it stays still with the key still down), R resets; screenshots
-//! go to `TARGET/dashboard.png` and `TARGET/dashboard-driving.png`.
+//! The operator's dashboard in a real browser: the demo with `--input web`
+//! (`dashboard-demo`, this crate's own binary, which cargo builds with
+//! this test from the workspace as it is) with the page open in headless
+//! Chromium, driven by `tests/browser/dashboard.mjs` (playwright-core):
+//! the page connects and the state flows, ArrowUp held drives the robot
+//! forward and its release stops it, Space e-stops it (and it stays still
+//! with the key still down), R resets it to ready; a gamepad drives only
+//! while its page is in front; a second page that holds a key and closes
+//! stops the robot; an e-stop with no link says "E-STOP NOT SENT".
+//! Screenshots go to `TARGET/dashboard.png` and
+//! `TARGET/dashboard-driving.png`.
 //!
 //! Protects against a page that does not load or connect, a server that
-//! stops sending, a keyboard that does not drive, an e-stop button or key
-//! that does not stop the robot, and page errors.
+//! stops sending, a keyboard that does not drive or does not let go, an
+//! e-stop button or key that does not stop the robot or fails silently, a
+//! hidden page or a closed one that keeps driving, and page errors.
 //!
 //! Needs node, Chromium (`/usr/bin/chromium` or `$CHROMIUM`) and `npm ci`
 //! in `tests/browser`; without them the test prints `SKIPPED: <why>` and
 //! passes, unless `TELEOP_REQUIRE_BROWSER=1` (as `.ci/run` sets), when it
-//! fails. It runs the debug `operator-station` next to this test's own
-//! executable, which `cargo test --workspace` builds.
+//! fails.
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
@@ -23,8 +28,10 @@ use std::time::{Duration, Instant};
 
 /// How long the demo may take to print the dashboard's address.
 const START_TIMEOUT: Duration = Duration::from_secs(60);
-/// How long the browser script may take (it needs about 15 s).
-const SCRIPT_TIMEOUT: Duration = Duration::from_secs(120);
+/// How long the browser script may take (it needs about 30 s).
+const SCRIPT_TIMEOUT: Duration = Duration::from_secs(150);
+/// The demo ends by itself after this long (s), whatever happens here.
+const DEMO_TIME_LIMIT_S: u32 = 180;
 
 /// Kills a child process when the test ends, however it ends.
 struct Reaped(Child);
@@ -47,21 +54,17 @@ fn the_dashboard_drives_the_demo_robot_in_a_real_browser() -> anyhow::Result<()>
         eprintln!("SKIPPED: dashboard_browser: {why} (set TELEOP_REQUIRE_BROWSER=1 to make this a failure)");
         return Ok(());
     }
-    let bin_dir = bin_dir()?;
-    let exe = bin_dir.join("operator-station");
-    anyhow::ensure!(
-        exe.is_file(),
-        "{} is missing: build it with `cargo build -p operator-station` (`cargo test --workspace` builds it)",
-        exe.display()
-    );
-    let shot = bin_dir
+    // Built by cargo for this test, from this workspace: never stale.
+    let exe = Path::new(env!("CARGO_BIN_EXE_dashboard-demo"));
+    let target = exe
         .parent()
-        .map_or_else(|| bin_dir.join("dashboard.png"), |target| target.join("dashboard.png"));
+        .and_then(Path::parent)
+        .ok_or_else(|| anyhow::anyhow!("no target directory above {}", exe.display()))?;
+    let shot = target.join("dashboard.png");
 
     let mut demo = Reaped(
-        Command::new(&exe)
-            .args(["demo", "--input", "web", "--ui", "web", "--web-listen", "127.0.0.1:0"])
-            .args(["--quiet", "--time-limit", "90"])
+        Command::new(exe)
+            .arg(DEMO_TIME_LIMIT_S.to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
@@ -91,7 +94,7 @@ fn the_dashboard_drives_the_demo_robot_in_a_real_browser() -> anyhow::Result<()>
             };
             drop(demo);
             let log = log.join().unwrap_or_default();
-            anyhow::bail!("`{} demo` {why}; its log:\n{log}", exe.display());
+            anyhow::bail!("`{}` {why}; its log:\n{log}", exe.display());
         }
     };
 
@@ -155,15 +158,6 @@ fn browser_ready(browser_dir: &Path) -> Result<(), String> {
         ));
     }
     Ok(())
-}
-
-/// The directory of the workspace's binaries: above this test's `deps/`.
-fn bin_dir() -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe()?;
-    exe.parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .ok_or_else(|| anyhow::anyhow!("no target directory above {}", exe.display()))
 }
 
 /// Reads `pipe` to the end on a thread.
