@@ -27,7 +27,7 @@ use robot_daemon::core::profile::Profile;
 use serde::{Deserialize, Serialize};
 use sim_robot::Shape;
 use sim_robot::plot::{Fig19Plot, PlotError, TimedPair, TrajectoryPlot};
-use teleop_protocol::robot_to_operator::Status;
+use teleop_protocol::robot_to_operator::{Outline, Status};
 
 /// The Fig. 19 plot's file name in the `--plots` folder.
 pub const FIG19_FILE: &str = "fig19.svg";
@@ -709,47 +709,32 @@ struct TorqueJson {
     tau: [f64; 2],
 }
 
-/// `teleop.Scene`.
+/// `teleop.Scene`: its outlines as on the wire.
 #[derive(Deserialize)]
 struct SceneJson {
-    obstacles: Vec<ObstacleJson>,
+    obstacles: Vec<Outline>,
 }
 
-/// One obstacle of a `teleop.Scene`, as the protocol's `Outline`.
-#[derive(Deserialize)]
-#[serde(rename_all = "snake_case")]
-enum ObstacleJson {
-    #[serde(alias = "Circle")]
-    Circle {
-        #[serde(alias = "center")]
-        centre: [f64; 2],
-        radius: f64,
-    },
-    #[serde(alias = "Polygon")]
-    Polygon { points: Vec<[f64; 2]> },
-}
-
-impl ObstacleJson {
-    /// As a plot shape, if it is a well-formed one.
-    fn shape(&self) -> Option<Shape> {
-        let finite = |p: &[f64; 2]| p.iter().all(|v| v.is_finite());
-        match self {
-            ObstacleJson::Circle { centre, radius } => {
-                (finite(centre) && radius.is_finite() && *radius > 0.0).then(|| Shape::Circle {
-                    center: Point2::new(centre[0], centre[1]),
-                    radius: *radius,
-                })
-            }
-            ObstacleJson::Polygon { points } if !points.iter().all(finite) => None,
-            // The robot sends a thin wall as a polygon of its two ends.
-            ObstacleJson::Polygon { points } if points.len() == 2 => Some(Shape::Segment {
-                a: Point2::new(points[0][0], points[0][1]),
-                b: Point2::new(points[1][0], points[1][1]),
-            }),
-            ObstacleJson::Polygon { points } => (points.len() >= 3).then(|| Shape::Polygon {
-                points: points.iter().map(|p| Point2::new(p[0], p[1])).collect(),
-            }),
+/// A scene's outline as a plot shape, if it is a well-formed one.
+fn shape(outline: &Outline) -> Option<Shape> {
+    let point = |p: &[f32; 2]| Point2::new(f64::from(p[0]), f64::from(p[1]));
+    let finite = |p: &[f32; 2]| p.iter().all(|v| v.is_finite());
+    match outline {
+        Outline::Circle { centre, radius } => {
+            (finite(centre) && radius.is_finite() && *radius > 0.0).then(|| Shape::Circle {
+                center: point(centre),
+                radius: f64::from(*radius),
+            })
         }
+        Outline::Polygon { points } if !points.iter().all(finite) => None,
+        // The robot sends a thin wall as a polygon of its two ends.
+        Outline::Polygon { points } if points.len() == 2 => Some(Shape::Segment {
+            a: point(&points[0]),
+            b: point(&points[1]),
+        }),
+        Outline::Polygon { points } => (points.len() >= 3).then(|| Shape::Polygon {
+            points: points.iter().map(point).collect(),
+        }),
     }
 }
 
@@ -827,7 +812,7 @@ impl Accumulator {
             }),
             t if t.ends_with("/scene") => decode(data).map(|m: SceneJson| {
                 if self.scene.as_ref().is_none_or(|(newest, ..)| log_ns >= *newest) {
-                    let shapes = m.obstacles.iter().filter_map(ObstacleJson::shape).collect();
+                    let shapes = m.obstacles.iter().filter_map(shape).collect();
                     self.scene = Some((log_ns, t.to_string(), shapes));
                 }
             }),
@@ -1161,7 +1146,7 @@ mod tests {
 
     #[test]
     fn scene_outlines_become_walls_polygons_and_circles() {
-        let shape = |v: Value| serde_json::from_value::<ObstacleJson>(v).expect("an outline").shape();
+        let shape = |v: Value| shape(&serde_json::from_value::<Outline>(v).expect("an outline"));
         let wall = shape(json!({"polygon": {"points": [[0.0, 0.0], [4.0, 0.0]]}}));
         assert!(matches!(wall, Some(Shape::Segment { .. })), "{wall:?}");
         let block = shape(json!({"polygon": {"points": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]}}));

@@ -243,26 +243,9 @@ pub struct SceneMessage {
     pub kind: &'static str,
     /// The robot's true pose, world frame.
     pub truth: [f64; 3],
-    /// Obstacle outlines, world frame.
-    pub obstacles: Vec<Obstacle>,
-}
-
-/// One obstacle outline on the page.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Obstacle {
-    /// A disc.
-    Circle {
-        /// Centre (m).
-        centre: [f32; 2],
-        /// Radius (m).
-        radius: f32,
-    },
-    /// A closed polygon.
-    Polygon {
-        /// Vertices (m).
-        points: Vec<[f32; 2]>,
-    },
+    /// Obstacle outlines, world frame, as on the wire:
+    /// `{"circle": {"centre", "radius"}}` or `{"polygon": {"points"}}`.
+    pub obstacles: Vec<Outline>,
 }
 
 /// A robot's answer to a `SetParams`, or a refusal, for every page.
@@ -459,17 +442,7 @@ pub fn scene(scene: &Scene) -> SceneMessage {
     SceneMessage {
         kind: "scene",
         truth: scene.truth,
-        obstacles: scene
-            .obstacles
-            .iter()
-            .map(|o| match o {
-                Outline::Circle { centre, radius } => Obstacle::Circle {
-                    centre: *centre,
-                    radius: *radius,
-                },
-                Outline::Polygon { points } => Obstacle::Polygon { points: points.clone() },
-            })
-            .collect(),
+        obstacles: scene.obstacles.clone(),
     }
 }
 
