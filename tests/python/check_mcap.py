@@ -167,14 +167,17 @@ def main():
             failures.append(f"{seen}: {count[seen]} messages for {count[sent]} on {sent}")
 
     # One file, one clock: a feedback is logged by the operator after the
-    # robot logged it, and within a loopback trip.
+    # robot logged it, and within a loopback trip. Each side maps its own
+    # session clock onto the file's when it starts, which may be off by a
+    # preemption between two clock reads: 2 ms of slack before. (Two clocks
+    # would be off by the seconds between the sides' starts, or more.)
     both = feedback_at["/robot/feedback"].keys() & feedback_at["/operator/feedback"].keys()
     if "/robot/feedback" in expected and "/operator/feedback" in expected:
         if not both:
             failures.append("no feedback appears on both sides (by robot_time_us)")
         for stamp in sorted(both):
             lag = (feedback_at["/operator/feedback"][stamp] - feedback_at["/robot/feedback"][stamp]) * 1e-9
-            if not 0.0 <= lag < 0.1:
+            if not -0.002 <= lag < 0.1:
                 failures.append(f"feedback {stamp} µs: logged by the operator {lag * 1e3:.1f} ms after the robot")
                 break
 
