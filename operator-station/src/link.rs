@@ -461,14 +461,15 @@ impl Link {
 /// that lie, stale or reordered feedback that overwrites the newest state,
 /// and a torque that is felt after the force it renders is gone.
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use teleop_protocol::Role;
     use teleop_protocol::robot_to_operator::{CommandEcho, Counters, LimitsInfo, Periods, SonarInfo};
 
     use super::*;
 
-    /// The default profile's numbers: K_m = 1.2 m/s, T3 = 50 ms.
-    fn welcome() -> Welcome {
+    /// The default profile's numbers: K_m = 1.2 m/s, T3 = 50 ms; 16
+    /// sonars. The dashboard's tests start from it too.
+    pub(crate) fn welcome() -> Welcome {
         Welcome {
             version: teleop_protocol::WIRE_VERSION,
             session_id: 0xabc,

@@ -811,33 +811,13 @@ mod tests {
     use super::*;
     use crate::link::HapticConfig;
 
+    /// The link's, with 4 sonars and a ρ_o among the gains.
     fn welcome() -> Welcome {
+        let w = crate::link::tests::welcome();
         Welcome {
-            version: teleop_protocol::WIRE_VERSION,
-            session_id: 0xabc,
-            robot_name: "robot".into(),
-            role: Role::Controller,
-            limits: LimitsInfo {
-                max_speed_mps: 1.2,
-                max_accel_mps2: 1.5,
-                max_turn_rate_rps: 2.0,
-                brake_decel_mps2: 1.5,
-            },
-            sonar: SonarInfo {
-                count: 4,
-                mount_radius_m: 0.2,
-                min_range_m: 0.05,
-                max_range_m: 5.0,
-            },
-            periods: Periods {
-                servo_s: 0.01,
-                dap_s: 0.05,
-                gpp_s: 0.05,
-                feedback_s: 0.02,
-                command_timeout_s: 0.15,
-            },
-            method: "collision-vector".into(),
+            sonar: SonarInfo { count: 4, ..w.sonar },
             gains: vec![("k_o".into(), 15.0), ("rho_o".into(), 1.0)],
+            ..w
         }
     }
 

@@ -432,40 +432,9 @@ fn push(out: &mut Vec<String>, message: &impl serde::Serialize) {
 pub(crate) mod testing {
     use std::sync::{Arc, Mutex};
 
-    use teleop_protocol::Role;
-    use teleop_protocol::robot_to_operator::{LimitsInfo, Periods, SonarInfo, Welcome};
-
     use crate::link::{HapticConfig, Link};
 
-    pub(crate) fn welcome() -> Welcome {
-        Welcome {
-            version: teleop_protocol::WIRE_VERSION,
-            session_id: 1,
-            robot_name: "robot".into(),
-            role: Role::Controller,
-            limits: LimitsInfo {
-                max_speed_mps: 1.2,
-                max_accel_mps2: 1.5,
-                max_turn_rate_rps: 2.0,
-                brake_decel_mps2: 1.5,
-            },
-            sonar: SonarInfo {
-                count: 16,
-                mount_radius_m: 0.2,
-                min_range_m: 0.05,
-                max_range_m: 5.0,
-            },
-            periods: Periods {
-                servo_s: 0.01,
-                dap_s: 0.05,
-                gpp_s: 0.05,
-                feedback_s: 0.02,
-                command_timeout_s: 0.15,
-            },
-            method: "collision-vector".into(),
-            gains: vec![("k_o".into(), 15.0)],
-        }
-    }
+    pub(crate) use crate::link::tests::welcome;
 
     pub(crate) fn link() -> Arc<Mutex<Link>> {
         Arc::new(Mutex::new(Link::new(welcome(), HapticConfig::default(), 0.0)))
