@@ -365,7 +365,7 @@ impl Replay {
     }
 
     /// The trajectory: the path from the feedback's poses, the obstacles of
-    /// the newest scene, collision vectors every [`VECTOR_SPACING_M`] of
+    /// the newest scene, collision vectors every 0.5 m of
     /// the path, and where contacts began.
     pub fn trajectory_svg(&self) -> Result<String, PlotError> {
         let t = &self.traces;
