@@ -189,7 +189,7 @@ impl LoopRecorder {
     }
 
     /// A command handled at `now_s`, applied or `refused` (at most
-    /// [`REFUSALS_PER_S`] refusals a second).
+    /// 50 refusals a second).
     pub fn command(
         &mut self,
         now_s: f64,

@@ -4,7 +4,7 @@
 //! the browser never meets a stale `operator-station`). Prints
 //! `dashboard: http://ADDR/` on stderr, as the real one does.
 //!
-//!   dashboard-demo [TIME_LIMIT_S]   (default 90)
+//! Usage: `dashboard-demo [TIME_LIMIT_S]` (default 90).
 
 use std::net::SocketAddr;
 
