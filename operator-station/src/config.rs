@@ -337,28 +337,4 @@ mod tests {
         let plain: DriveConfig = toml::from_str("connect = \"10.0.0.2:4433\"\n").unwrap();
         assert!(plain.settle().unwrap().impairment.is_none());
     }
-
-    #[test]
-    fn the_deploy_record_example_parses_when_uncommented_and_the_flag_wins() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
-        let text = std::fs::read_to_string(&path).unwrap();
-        let uncommented: String = text
-            .lines()
-            .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("record = ")).unwrap_or(l))
-            .collect::<Vec<_>>()
-            .join("\n");
-        let file: DriveConfig = toml::from_str(&uncommented).unwrap();
-        assert_eq!(
-            file.clone().settle().unwrap().record,
-            Some(PathBuf::from("/home/alice/teleop/session.mcap"))
-        );
-        let flags = DriveConfig {
-            record: Some("flag.mcap".into()),
-            ..DriveConfig::default()
-        };
-        assert_eq!(
-            file.overridden_by(flags).settle().unwrap().record,
-            Some("flag.mcap".into())
-        );
-    }
 }

@@ -2,10 +2,21 @@
 //! the real code and settle into valid settings: the examples can never
 //! drift from it.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use operator_station::config::DriveConfig;
 use operator_station::drive::Dial;
+
+/// `deploy/operator.toml` with the commented-out settings whose names
+/// start with `prefix` uncommented.
+fn operator_toml_with(prefix: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with(prefix)).unwrap_or(l))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
 
 #[test]
 fn deploy_operator_toml_parses_and_settles() {
@@ -20,14 +31,7 @@ fn deploy_operator_toml_parses_and_settles() {
 /// The commented-out impairment example is valid too, once uncommented.
 #[test]
 fn deploy_operator_toml_netem_example_parses_when_uncommented() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/operator.toml");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let uncommented: String = text
-        .lines()
-        .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("netem_")).unwrap_or(l))
-        .collect::<Vec<_>>()
-        .join("\n");
-    let config: DriveConfig = toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"));
+    let config: DriveConfig = toml::from_str(&operator_toml_with("netem_")).unwrap_or_else(|e| panic!("{e}"));
     assert!(config.netem_up.is_some() && config.netem_down.is_some() && config.netem_seed.is_some());
     let settings = config.settle().unwrap_or_else(|e| panic!("{e}"));
     assert!(!settings.impairment.is_none());
@@ -119,4 +123,22 @@ fn uncommented_from(marker: &str) -> DriveConfig {
         .collect::<Vec<_>>()
         .join("\n");
     toml::from_str(&uncommented).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The record example is valid once uncommented, and a flag overrides it.
+#[test]
+fn deploy_operator_toml_record_example_parses_when_uncommented_and_the_flag_wins() {
+    let file: DriveConfig = toml::from_str(&operator_toml_with("record = ")).unwrap();
+    assert_eq!(
+        file.clone().settle().unwrap().record,
+        Some(PathBuf::from("/home/alice/teleop/session.mcap"))
+    );
+    let flags = DriveConfig {
+        record: Some("flag.mcap".into()),
+        ..DriveConfig::default()
+    };
+    assert_eq!(
+        file.overridden_by(flags).settle().unwrap().record,
+        Some("flag.mcap".into())
+    );
 }

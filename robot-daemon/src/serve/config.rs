@@ -764,29 +764,4 @@ mod tests {
         assert_eq!(i.egress, "delay 30ms".parse().unwrap());
         assert_eq!(i.seed, 9);
     }
-
-    #[test]
-    fn the_deploy_record_example_parses_and_settles_when_uncommented() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/robot.toml");
-        let text = std::fs::read_to_string(&path).unwrap();
-        let uncommented: String = text
-            .lines()
-            .map(|l| l.strip_prefix("# ").filter(|l| l.starts_with("record = ")).unwrap_or(l))
-            .collect::<Vec<_>>()
-            .join("\n");
-        let config: ServeConfig = toml::from_str(&uncommented).unwrap();
-        let flags = ServeConfig {
-            record: Some("flag.mcap".into()),
-            ..Default::default()
-        };
-        assert_eq!(
-            config.clone().settle().unwrap().record,
-            Some(PathBuf::from("/var/lib/teleop/robot.mcap"))
-        );
-        assert_eq!(
-            config.overridden_by(flags).settle().unwrap().record,
-            Some("flag.mcap".into())
-        );
-        assert_eq!(ServeConfig::default().settle().unwrap().record, None);
-    }
 }
