@@ -239,9 +239,12 @@ impl Pusher {
         self.sent.load(Ordering::Relaxed)
     }
 
-    async fn finish(self) -> anyhow::Result<()> {
+    /// Stops the pusher and returns the seq of the last command it sent:
+    /// read before the task ends, a command could still follow it.
+    async fn finish(self) -> anyhow::Result<u64> {
         let _ = self.stop.send(true);
-        self.task.await?
+        self.task.await??;
+        Ok(self.sent.load(Ordering::Relaxed))
     }
 }
 
@@ -349,8 +352,7 @@ async fn an_observers_estop_holds_the_robot_still_until_the_controller_resets_it
         window.iter().all(|t| speed(t) == 0.0),
         "moved on a stick held through the e-stop"
     );
-    let last = pusher.sent();
-    pusher.finish().await?;
+    let last = pusher.finish().await?;
     let release = up::Command {
         enable: false,
         ..forward(last + 1, micros(t0), 0.0)
