@@ -1,8 +1,9 @@
 //! What the robot does with sessions and datagrams it should not trust, end
 //! to end over loopback QUIC: a second controller, observers, garbage,
 //! truncated, oversized and non-finite messages, duplicated, reordered and
-//! late commands. Protects against a daemon that applies anything but the
-//! newest valid command from the lease holder, or drops the session for it.
+//! late commands, and a shutdown under a stick still pushed. Protects
+//! against a daemon that applies anything but the newest valid command
+//! from the lease holder, or drops the session for it.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -371,6 +372,56 @@ async fn an_observers_estop_holds_the_robot_still_until_the_controller_resets_it
     observer.close();
     controller.close();
     robot.shutdown().await.expect("loop ran");
+    Ok(())
+}
+
+/// Protects against a shutdown whose one at-rest feedback, lost on the way,
+/// would leave the operator's last word from the robot saying it moves:
+/// the robot brakes under a stick still pushed, and several at-rest
+/// feedbacks end the session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shutdown_brakes_and_its_last_feedbacks_all_say_at_rest() -> anyhow::Result<()> {
+    let pki = Pki::new()?;
+    let robot = open_floor_robot(&pki).await?;
+    let controller = RawSession::open(&pki, &robot, "operator", Role::Controller).await?;
+    let pusher = Pusher::start(controller.session.connection.clone(), Instant::now());
+    until(&robot, "cruising", MOTION_WAIT, |t| speed(t) > 0.3).await?;
+
+    let stopping = tokio::spawn(robot.shutdown());
+    let mut feedback = Vec::new();
+    let deadline = Instant::now() + MOTION_WAIT;
+    loop {
+        anyhow::ensure!(Instant::now() < deadline, "the session outlived the shutdown");
+        match controller.feedback(Duration::from_millis(50)).await {
+            Ok(f) => feedback.push(f),
+            // What came before the close is read first: this is the end.
+            Err(_) if !controller.is_open() => break,
+            Err(_) => continue,
+        }
+    }
+    stopping.await?.expect("loop ran");
+    // Its commands fail once the session is closed.
+    let _ = pusher.finish().await;
+
+    let shutting: Vec<_> = feedback
+        .iter()
+        .filter(|f| f.status.has(Status::SHUTTING_DOWN))
+        .collect();
+    assert!(
+        shutting.first().is_some_and(|f| f.twist[0] > 0.1),
+        "not moving when the shutdown began: {:?}",
+        shutting.first().map(|f| f.twist)
+    );
+    let last = &shutting[shutting.len().saturating_sub(3)..];
+    assert_eq!(last.len(), 3, "{} feedbacks after the shutdown", shutting.len());
+    for f in last {
+        assert!(f.status.has(Status::STOPPED), "{:?}", f.status);
+        assert!(
+            f.twist[0].abs() < 1e-3 && f.twist[1].abs() < 1e-3,
+            "moving in an at-rest feedback: {:?}",
+            f.twist
+        );
+    }
     Ok(())
 }
 

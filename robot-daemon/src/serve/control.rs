@@ -180,6 +180,11 @@ impl Percentiles {
 /// the base to be still (s).
 const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
 
+/// At-rest feedbacks sent at shutdown, one a feedback period, before the
+/// loop ends: one lost on the way must not leave an operator's last word
+/// from the robot saying it moves.
+const AT_REST_FEEDBACKS: u32 = 3;
+
 struct Peer {
     connection: quinn::Connection,
     seq: u64,
@@ -219,6 +224,7 @@ pub fn run(
     let mut peers: HashMap<SessionId, Peer> = HashMap::new();
     let (mut sent, mut failed) = (0u64, 0u64);
     let mut shutdown_at: Option<f64> = None;
+    let mut at_rest_sent: u32 = 0;
     let mut tick: u64 = 0;
     let mut deadline_s = clock.now_s();
 
@@ -276,11 +282,14 @@ pub fn run(
         }
 
         let feedback = supervisor.feedback(now_s);
-        let finished = shutdown_at.is_some_and(|t| supervisor.is_still() || now_s - t > SHUTDOWN_BRAKE_LIMIT_S);
-        let feedback_due = tick.is_multiple_of(feedback_every) || finished;
+        let at_rest = shutdown_at.is_some() && supervisor.is_still();
+        let gave_up = shutdown_at.is_some_and(|t| now_s - t > SHUTDOWN_BRAKE_LIMIT_S);
+        let feedback_due = tick.is_multiple_of(feedback_every) || gave_up || (at_rest && at_rest_sent == 0);
         if feedback_due {
             send_feedback(&mut peers, &feedback, &mut sent, &mut failed);
+            at_rest_sent += u32::from(at_rest);
         }
+        let finished = gave_up || at_rest_sent >= AT_REST_FEEDBACKS;
         let (truth, base) = (backend.truth(), backend.health());
         if let Some(record) = record.as_mut() {
             record.tick(&LoopState {
