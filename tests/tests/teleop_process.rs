@@ -115,7 +115,7 @@ async fn operator_killed_mid_drive_the_robot_stops_within_timeout_plus_braking()
     let _ = child.0.wait();
     tokio::time::sleep(Duration::from_secs(2)).await;
     let log = recorder.finish().await;
-    robot.shutdown().await.expect("loop ran");
+    let report = robot.shutdown().await.expect("loop ran");
 
     // The newest command the robot applied, and when it arrived (robot clock).
     let last = log
@@ -133,15 +133,18 @@ async fn operator_killed_mid_drive_the_robot_stops_within_timeout_plus_braking()
         .expect("the robot never stopped");
     let brake = settings.brake_decel_mps2.min(settings.profile.limits.max_accel_mps2);
     // The watchdog trips on the first servo period past the timeout and the
-    // stop shows one period after the last decrement; a loaded 2-core
-    // machine starts periods late by tens of ms (see the loop report).
-    let slack_s = 0.1;
+    // stop shows one period after the last decrement; each of those two
+    // periods may start late, by at most the worst lateness of this run
+    // (a loaded 2-core machine: tens of ms).
+    let period_s = settings.profile.servo_period_s;
+    let late_s = report.start_lateness_us.max as f64 * 1e-6;
+    let slack_s = 2.0 * (period_s + late_s);
     let allowed = settings.command_timeout_s + cruising / brake + slack_s;
     let took = stopped.t_s - arrived_s;
     assert!(cruising > 0.5, "was not cruising: {cruising:.2} m/s");
     assert!(
         took <= allowed,
-        "stopped {took:.3} s after the last command; allowed {allowed:.3} s (timeout {} s + {cruising:.2} m/s at {brake} m/s²)",
+        "stopped {took:.3} s after the last command; allowed {allowed:.3} s (timeout {} s + {cruising:.2} m/s at {brake} m/s² + 2 × ({period_s} s period + {late_s:.3} s worst lateness))",
         settings.command_timeout_s
     );
     assert!(
@@ -238,13 +241,22 @@ async fn ctrl_c_stops_the_robot_before_the_daemon_exits() -> anyhow::Result<()> 
     let mut last = None;
     let mut saw_shutdown = false;
     let deadline = Instant::now() + Duration::from_secs(10);
-    while raw.is_open() && Instant::now() < deadline {
-        send(&raw)?;
+    loop {
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the daemon kept the session 10 s after Ctrl-C"
+        );
+        if let Err(e) = send(&raw) {
+            anyhow::ensure!(!raw.is_open(), "a command failed on an open session: {e}");
+        }
         match raw.feedback(Duration::from_millis(20)).await {
             Ok(f) => {
                 saw_shutdown |= f.status.has(Status::SHUTTING_DOWN);
                 last = Some(f);
             }
+            // Feedback that came before the close is read first: this is
+            // the end of it.
+            Err(_) if !raw.is_open() => break,
             Err(_) => continue,
         }
     }
