@@ -185,9 +185,40 @@ const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
 /// from the robot saying it moves.
 const AT_REST_FEEDBACKS: u32 = 3;
 
+/// Longest the loop waits, once it has ended, for its last feedback to
+/// leave: quinn drops the datagrams still queued when the endpoint closes.
+const FLUSH_LIMIT: Duration = Duration::from_millis(250);
+
 struct Peer {
     connection: quinn::Connection,
     seq: u64,
+    /// Datagram send buffer space with nothing queued: taken at the join,
+    /// before any feedback.
+    empty_space: usize,
+}
+
+impl Peer {
+    fn new(connection: quinn::Connection) -> Peer {
+        let empty_space = connection.datagram_send_buffer_space();
+        Peer {
+            connection,
+            seq: 0,
+            empty_space,
+        }
+    }
+
+    /// Whether feedback is still queued for a connection that is up.
+    fn sending(&self) -> bool {
+        self.connection.close_reason().is_none() && self.connection.datagram_send_buffer_space() < self.empty_space
+    }
+}
+
+/// Waits, at most [`FLUSH_LIMIT`], until no peer has feedback queued.
+fn flush(peers: &HashMap<SessionId, Peer>) {
+    let limit = Instant::now() + FLUSH_LIMIT;
+    while Instant::now() < limit && peers.values().any(Peer::sending) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 /// Most inbox messages handled in one servo period: a flood is spread over
@@ -317,6 +348,7 @@ pub fn run(
         }
     }
     backend.halt(clock.now_s());
+    flush(&peers);
     let base = backend.health();
     if let Some(b) = &base {
         tracing::info!(faults = ?b.faults, counters = ?b.counters, "CAN base at the end");
@@ -357,7 +389,7 @@ fn handle(
         } => {
             let answer = supervisor.join(session, role, &name, version);
             if answer.is_ok() {
-                peers.insert(session, Peer { connection, seq: 0 });
+                peers.insert(session, Peer::new(connection));
             }
             if reply.send(answer).is_err() {
                 // The session task is gone before it heard back.

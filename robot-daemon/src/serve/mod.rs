@@ -286,8 +286,7 @@ impl RobotHandle {
             .await
             .ok()
             .and_then(|r| r.ok());
-        // Let the last feedback leave before the close.
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        // The loop has waited for its last feedback to leave.
         self.endpoint.close(0u32.into(), b"robot daemon shutting down");
         let _ = tokio::time::timeout(CLOSE_GRACE, self.endpoint.wait_idle()).await;
         if let Some(view) = &self.view {
