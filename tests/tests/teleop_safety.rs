@@ -58,16 +58,20 @@ async fn a_second_controller_is_refused_naming_the_holder_and_may_observe() -> a
         observer.command(forward(seq, micros(t0), 0.5))?;
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let now = robot.telemetry.borrow().clone();
-    assert!(now.feedback.counters.dropped >= 20, "{:?}", now.feedback.counters);
+    let now = until(&robot, "the observer's commands counted", CONTROL_WAIT, |t| {
+        t.feedback.counters.dropped >= 20
+    })
+    .await?;
     assert_eq!(now.feedback.counters.commands_applied, 0);
     assert_eq!(speed(&now), 0.0);
     assert!(observer.is_open(), "the observer was dropped for sending commands");
 
     // The lease is free again once its holder leaves.
     first.close();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    until(&robot, "the lease free", CONTROL_WAIT, |t| {
+        !t.feedback.status.has(Status::CONTROLLED)
+    })
+    .await?;
     let next = RawSession::open(&pki, &robot, "second", Role::Controller).await?;
     assert_eq!(next.session.welcome.role, Role::Controller);
     next.close();
@@ -97,8 +101,10 @@ async fn garbage_truncated_oversized_and_nan_are_counted_and_ignored() -> anyhow
     let mut huge = forward(3, micros(t0), 0.5);
     huge.v_d[0] = 1e9;
     raw.command(huge)?;
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let before = robot.telemetry.borrow().clone();
+    let before = until(&robot, "the bad input counted", CONTROL_WAIT, |t| {
+        t.feedback.counters.undecodable + t.feedback.counters.commands_rejected >= 5
+    })
+    .await?;
     assert_eq!(
         before.feedback.counters.undecodable, 3,
         "{:?}",
@@ -117,8 +123,13 @@ async fn garbage_truncated_oversized_and_nan_are_counted_and_ignored() -> anyhow
         raw.command(forward(seq, micros(t0), 0.5))?;
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    raw.feedback(FEEDBACK_WAIT).await?;
-    let f = robot.telemetry.borrow().feedback.clone();
+    let rejected_before = before.feedback.counters.commands_rejected;
+    let f = until(&robot, "the valid commands handled", CONTROL_WAIT, |t| {
+        let c = &t.feedback.counters;
+        c.commands_applied + c.commands_rejected - rejected_before >= 50
+    })
+    .await?
+    .feedback;
     let log = recorder.finish().await;
     let top = log.iter().map(speed).fold(0.0, f64::max);
     assert!(
@@ -128,7 +139,7 @@ async fn garbage_truncated_oversized_and_nan_are_counted_and_ignored() -> anyhow
     // Every valid command was applied, or (on a loaded machine, delayed
     // past command_timeout between stamp and arrival) refused as late;
     // none vanished.
-    let late = f.counters.commands_rejected - before.feedback.counters.commands_rejected;
+    let late = f.counters.commands_rejected - rejected_before;
     assert_eq!(f.counters.commands_applied + late, 50, "{:?}", f.counters);
     assert!(f.counters.commands_applied >= 40, "{:?}", f.counters);
     raw.close();
@@ -151,10 +162,12 @@ async fn duplicated_reordered_and_late_commands_are_never_applied() -> anyhow::R
     };
     let mut stale_sent = 0;
     for seq in (100..150).step_by(2) {
-        raw.command(forward(seq, micros(t0), 0.4))?;
+        // One stamp for the three: the stale ones are never fresher.
+        let now = micros(t0);
+        raw.command(forward(seq, now, 0.4))?;
         // A duplicate of it, and an older one that asks to reverse.
-        raw.command(forward(seq, micros(t0), 0.4))?;
-        raw.command(backward(seq - 1, micros(t0)))?;
+        raw.command(forward(seq, now, 0.4))?;
+        raw.command(backward(seq - 1, now))?;
         stale_sent += 2;
         tokio::time::sleep(Duration::from_millis(40)).await;
     }
@@ -162,9 +175,11 @@ async fn duplicated_reordered_and_late_commands_are_never_applied() -> anyhow::R
     let late_sent = micros(t0).saturating_sub(1_000_000);
     raw.command(backward(1000, late_sent))?;
     stale_sent += 1;
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    raw.feedback(FEEDBACK_WAIT).await?;
-    let f = robot.telemetry.borrow().feedback.clone();
+    let f = until(&robot, "every command handled", CONTROL_WAIT, |t| {
+        t.feedback.counters.commands_applied + t.feedback.counters.commands_rejected >= 25 + stale_sent
+    })
+    .await?
+    .feedback;
     let log = recorder.finish().await;
 
     // Every stale one refused; a fresh one may also be refused as late on
@@ -354,16 +369,24 @@ async fn an_observers_estop_holds_the_robot_still_until_the_controller_resets_it
         "moved on a stick held through the e-stop"
     );
     let last = pusher.finish().await?;
-    let release = up::Command {
-        enable: false,
-        ..forward(last + 1, micros(t0), 0.0)
+    // Released again and again until the robot applies one: a release alone
+    // may be refused as late on a loaded machine.
+    let mut seq = last;
+    let released = loop {
+        anyhow::ensure!(seq < last + 50, "none of 50 releases of the deadman was applied");
+        seq += 1;
+        controller.command(up::Command {
+            enable: false,
+            ..forward(seq, micros(t0), 0.0)
+        })?;
+        let applied = until(&robot, "deadman let go", Duration::from_millis(100), |t| {
+            t.feedback.echo.is_some_and(|e| e.seq > last)
+        });
+        if let Ok(t) = applied.await {
+            break t;
+        }
     };
-    controller.command(release)?;
-    let released = until(&robot, "deadman let go", CONTROL_WAIT, |t| {
-        t.feedback.echo.is_some_and(|e| e.seq == last + 1)
-    })
-    .await?;
-    let pusher = Pusher::start_after(controller.session.connection.clone(), t0, last + 1);
+    let pusher = Pusher::start_after(controller.session.connection.clone(), t0, seq);
     let moving = until(&robot, "driving again", MOTION_WAIT, |t| speed(t) > 0.3).await?;
     assert!(moving.t_s > released.t_s);
     assert!(speed(&moving) <= 0.5 + 1e-9);
