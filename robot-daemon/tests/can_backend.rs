@@ -952,8 +952,14 @@ fn an_imu_that_sends_only_its_compass_stays_silent() {
 #[test]
 fn sim_can_steps_the_base_with_the_loop_on_the_real_clock() {
     let scenario = hall();
+    // A stall of this thread on a loaded machine must not stop the drive
+    // by its own command watchdog: that is the hand-stepped rig's to test.
+    let base = CanBaseConfig {
+        drive_watchdog_s: 1.0,
+        ..base_config()
+    };
     let mut backend =
-        SimCanBackend::new(&scenario, 5, base_config(), OdometryConfig::default()).expect("the simulated base starts");
+        SimCanBackend::new(&scenario, 5, base, OdometryConfig::default()).expect("the simulated base starts");
     let start = backend.truth().expect("the simulator knows the truth");
     let clock = Instant::now();
     let period = Duration::from_millis(10);
@@ -985,7 +991,6 @@ fn sim_can_steps_the_base_with_the_loop_on_the_real_clock() {
     let odometry = backend.sense(t).odometry;
     let truth = backend.truth().expect("the simulator knows the truth");
     let health = backend.health().expect("the CAN backend reports its health");
-    // Generous: a stall on a loaded machine may stop the drives for a while.
     assert!(moved(&start, &truth) > 0.1, "moved {:.3} m", moved(&start, &truth));
     assert!(moved(&odometry, &truth) < 0.02, "odometry {odometry:?} truth {truth:?}");
     assert!(health.faults.is_empty(), "{:?}", health.faults);

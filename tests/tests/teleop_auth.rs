@@ -73,10 +73,12 @@ async fn clients_without_a_certificate_from_the_robots_ca_are_refused() -> anyho
             .has(teleop_protocol::robot_to_operator::Status::CONTROLLED)
     );
     assert_eq!(now.truth.expect("simulated"), start, "the robot moved");
-    assert!(
-        robot.net.handshakes_failed.load(std::sync::atomic::Ordering::Relaxed) >= 2,
-        "refusals not counted"
-    );
+    // Counted by the robot's accept tasks, which may still be running.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while robot.net.handshakes_failed.load(std::sync::atomic::Ordering::Relaxed) < 2 {
+        anyhow::ensure!(std::time::Instant::now() < deadline, "refusals not counted");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     robot.shutdown().await.expect("loop ran");
     Ok(())
 }

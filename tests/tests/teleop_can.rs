@@ -7,6 +7,7 @@
 
 use std::time::{Duration, Instant};
 
+use robot_daemon::serve::config::BackendChoice;
 use teleop_protocol::Role;
 use teleop_protocol::robot_to_operator::Status;
 use teleop_tests::{OPEN_FLOOR, Pki, RawSession, forward, settings, start_robot, until};
@@ -16,8 +17,15 @@ async fn an_operator_drives_the_simulated_can_base_through_the_daemon() -> anyho
     let pki = Pki::new()?;
     let path = pki.scratch("open.toml");
     std::fs::write(&path, OPEN_FLOOR)?;
-    let settings = settings(&path, |c| c.backend = Some("sim-can".into()))?;
+    let mut settings = settings(&path, |c| c.backend = Some("sim-can".into()))?;
     assert!(settings.backend.is_simulated());
+    // A stall of the loop on a loaded machine must not stop the drive by its
+    // own command watchdog (which holds until the deadman is let go): that
+    // is `robot-daemon`'s CAN tests' to check.
+    match &mut settings.backend {
+        BackendChoice::SimCan { base, .. } => base.drive_watchdog_s = 1.0,
+        other => anyhow::bail!("sim-can settled as {other:?}"),
+    }
     let robot = start_robot(&pki, &settings)?;
     let start = robot
         .telemetry
