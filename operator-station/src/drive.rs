@@ -109,6 +109,9 @@ pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 /// Disabled commands sent at the end so the robot brakes at once instead of
 /// waiting for its watchdog.
 const FAREWELL_COMMANDS: u32 = 3;
+/// Longest the session waits at the end for the robot to echo its last
+/// command.
+const LAST_FEEDBACK_WAIT: Duration = Duration::from_millis(500);
 /// Status line refresh period.
 const STATUS_PERIOD: Duration = Duration::from_millis(100);
 
@@ -331,8 +334,13 @@ async fn run(session: Session, options: DriveOptions) -> DriveReport {
         }
         Err(e) => tracing::error!(error = %e, "cannot start the GPP thread"),
     }
-    // Let the last feedback and control messages arrive.
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    // Let the robot's answer to the last command arrive, so the report's
+    // counts are the robot's final ones; a refused last command is never
+    // echoed, so the wait is bounded.
+    let deadline = tokio::time::Instant::now() + LAST_FEEDBACK_WAIT;
+    while !lock(&link).caught_up() && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     reader.abort();
     viewer.abort();
     listener.abort();

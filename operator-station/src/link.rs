@@ -321,6 +321,13 @@ impl Link {
         self.pongs.iter().copied().min_by(|a, b| a.rtt_s.total_cmp(&b.rtt_s))
     }
 
+    /// Whether the robot has echoed the last command sent (or none was):
+    /// the counts in its newest feedback are then final for a session
+    /// that has stopped sending.
+    pub fn caught_up(&self) -> bool {
+        self.echoed >= self.seq
+    }
+
     /// The newest feedback and when it arrived.
     pub fn last_feedback(&self) -> Option<(&Feedback, f64)> {
         self.last.as_ref().map(|(f, t)| (f, *t))
@@ -737,6 +744,30 @@ pub(crate) mod tests {
             },
         );
         assert!(close(l.status(1.62).loss_up, 2.0 / 12.0, 1e-12));
+    }
+
+    #[test]
+    fn caught_up_once_the_last_command_is_echoed() {
+        let mut l = link();
+        assert!(l.caught_up(), "nothing sent");
+        let first = l.command(0.0, &stick(0.5, 0.0, true));
+        let second = l.command(0.02, &stick(0.5, 0.0, true));
+        l.on_feedback(
+            0.03,
+            Feedback {
+                echo: echo(first.seq, first.sent_at_us, 0),
+                ..feedback(1)
+            },
+        );
+        assert!(!l.caught_up(), "the second command is not echoed yet");
+        l.on_feedback(
+            0.05,
+            Feedback {
+                echo: echo(second.seq, second.sent_at_us, 0),
+                ..feedback(2)
+            },
+        );
+        assert!(l.caught_up());
     }
 
     #[test]

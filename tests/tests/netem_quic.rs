@@ -110,12 +110,13 @@ impl Held {
         }
     }
 
-    /// Commands lost: the robot's applied count against the newest seq it
-    /// echoed (seqs start at 1).
+    /// Commands lost: those the robot handled (applied, or refused as late
+    /// on a loaded machine: they arrived) against the newest seq it echoed
+    /// (seqs start at 1).
     fn loss_up(&self) -> f64 {
         match (self.up_samples(), self.last.as_ref()) {
             (0, _) | (_, None) => f64::NAN,
-            (n, Some(f)) => 1.0 - f.counters.commands_applied as f64 / n as f64,
+            (n, Some(f)) => 1.0 - (f.counters.commands_applied + f.counters.commands_rejected) as f64 / n as f64,
         }
     }
 
@@ -159,6 +160,9 @@ async fn hold(raw: &RawSession, duration: Duration, window: Duration) -> anyhow:
         open: true,
     };
     let mut tick = tokio::time::interval(COMMAND_PERIOD);
+    // After a stall, no burst of commands packed into one packet: each is
+    // its own packet, so losses stay independent.
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let connection = &raw.session.connection;
     loop {
         tokio::select! {
