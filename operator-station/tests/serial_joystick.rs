@@ -666,15 +666,12 @@ fn test_force_pushes_then_releases_through_the_cli() {
     // Full forward at the default 50 % duty limit; the forward axis counts
     // up when pulled back, so the duty is negative.
     assert!(stdout.contains("duty x -500 y 0"), "{stdout}");
-    let duties: Vec<[i16; 2]> = fake.received().iter().filter_map(Received::duty).collect();
-    let pushed = duties
-        .iter()
-        .position(|d| *d == [-500, 0])
-        .expect("the force reached the device");
-    assert!(
-        duties[pushed..].contains(&[0, 0]),
-        "a zero duty follows the force: {duties:?}"
-    );
+    // The fake may still be reading the command's last frames.
+    let duties = wait_for("a zero duty after the force", || {
+        let duties: Vec<[i16; 2]> = fake.received().iter().filter_map(Received::duty).collect();
+        let pushed = duties.iter().position(|d| *d == [-500, 0])?;
+        duties[pushed..].contains(&[0, 0]).then_some(duties)
+    });
     assert_eq!(duties.last(), Some(&[0, 0]), "the last duty is zero: {duties:?}");
 }
 

@@ -138,13 +138,22 @@ async fn operator_killed_mid_drive_the_robot_stops_within_timeout_plus_braking()
     // (a loaded 2-core machine: tens of ms).
     let period_s = settings.profile.servo_period_s;
     let late_s = report.start_lateness_us.max as f64 * 1e-6;
-    let slack_s = 2.0 * (period_s + late_s);
+    // The test's recorder may miss samples when its task runs late: the
+    // stop may have shown up to the longest such gap earlier than seen,
+    // and the peak speed (still accelerating) been that gap's worth higher.
+    let missed_s = log
+        .windows(2)
+        .filter(|w| w[1].t_s > arrived_s && w[0].t_s <= stopped.t_s)
+        .map(|w| w[1].t_s - w[0].t_s - period_s)
+        .fold(0.0, f64::max);
+    let accel = settings.profile.limits.max_accel_mps2;
+    let slack_s = 2.0 * (period_s + late_s) + missed_s * (1.0 + accel / brake);
     let allowed = settings.command_timeout_s + cruising / brake + slack_s;
     let took = stopped.t_s - arrived_s;
     assert!(cruising > 0.5, "was not cruising: {cruising:.2} m/s");
     assert!(
         took <= allowed,
-        "stopped {took:.3} s after the last command; allowed {allowed:.3} s (timeout {} s + {cruising:.2} m/s at {brake} m/s² + 2 × ({period_s} s period + {late_s:.3} s worst lateness))",
+        "stopped {took:.3} s after the last command; allowed {allowed:.3} s (timeout {} s + {cruising:.2} m/s at {brake} m/s² + 2 × ({period_s} s period + {late_s:.3} s worst lateness) + {missed_s:.3} s unrecorded)",
         settings.command_timeout_s
     );
     assert!(
