@@ -135,6 +135,8 @@ struct FakeState {
     rx_bytes: Vec<u8>,
     bad_frames: u16,
     hello_done: bool,
+    /// How late each HostHello is answered.
+    hello_delay: Duration,
 }
 
 /// Firmware 0.9.0 speaking protocol 1 on the master end of a pty; the host
@@ -161,12 +163,17 @@ impl FakeDevice {
             rx_bytes: Vec::new(),
             bad_frames: 0,
             hello_done: false,
+            hello_delay: Duration::ZERO,
         }));
         let stop = Arc::new(AtomicBool::new(false));
+        let (powered, powered_up) = std::sync::mpsc::channel();
         let thread = {
             let (state, stop) = (Arc::clone(&state), Arc::clone(&stop));
-            std::thread::spawn(move || firmware(master, &state, &stop))
+            std::thread::spawn(move || firmware(master, &state, &stop, &powered))
         };
+        // Its power-up Hello is on the line before any host opens it, as a
+        // device plugged in earlier would have it.
+        let _ = powered_up.recv();
         FakeDevice {
             state,
             stop,
@@ -180,6 +187,10 @@ impl FakeDevice {
         let mut s = self.state.lock().unwrap();
         s.raw = raw;
         s.buttons = u8::from(deadman);
+    }
+
+    fn answer_hellos_after(&self, delay: Duration) {
+        self.state.lock().unwrap().hello_delay = delay;
     }
 
     fn talking(&self, on: bool) {
@@ -208,11 +219,12 @@ impl Drop for FakeDevice {
     }
 }
 
-fn firmware(mut port: TTYPort, state: &Mutex<FakeState>, stop: &AtomicBool) {
+fn firmware(mut port: TTYPort, state: &Mutex<FakeState>, stop: &AtomicBool, powered: &std::sync::mpsc::Sender<()>) {
     let mut seq: u8 = 0;
     let mut pending: Vec<u8> = Vec::new();
     let mut next_position = Instant::now();
     let mut buf = [0u8; 256];
+    let mut hello_answers: Vec<Instant> = Vec::new();
     let mut send = |port: &mut TTYPort, kind: u8, payload: &[u8]| {
         // Writes wait long enough that a slow reader does not cut a frame;
         // a full pty buffer (nobody reading) only loses it.
@@ -222,6 +234,7 @@ fn firmware(mut port: TTYPort, state: &Mutex<FakeState>, stop: &AtomicBool) {
     };
     // Power-up: Hello, unasked.
     send(&mut port, DEVICE_HELLO, &[1, 0, 9, 0]);
+    let _ = powered.send(());
     while !stop.load(Ordering::Acquire) {
         let _ = port.set_timeout(Duration::from_millis(1));
         let n = match port.read(&mut buf) {
@@ -266,7 +279,7 @@ fn firmware(mut port: TTYPort, state: &Mutex<FakeState>, stop: &AtomicBool) {
                 match r.kind {
                     HOST_HELLO => {
                         s.hello_done = r.payload.first() == Some(&1);
-                        replies.push((DEVICE_HELLO, vec![1, 0, 9, 0]));
+                        hello_answers.push(Instant::now() + s.hello_delay);
                     }
                     HEARTBEAT => {
                         let state = u8::from(s.hello_done);
@@ -279,6 +292,10 @@ fn firmware(mut port: TTYPort, state: &Mutex<FakeState>, stop: &AtomicBool) {
                 }
                 s.received.push(r);
             }
+        }
+        let now = Instant::now();
+        for _ in hello_answers.extract_if(.., |due| *due <= now) {
+            replies.push((DEVICE_HELLO, vec![1, 0, 9, 0]));
         }
         for (kind, payload) in replies {
             send(&mut port, kind, &payload);
@@ -360,10 +377,19 @@ fn arm(fake: &FakeDevice, input: &mut SerialInput) {
         (s.state == LinkState::WaitingForDeadman && s.position.is_some_and(|p| !p.buttons.deadman())).then_some(())
     });
     fake.set([0, 511], true);
-    wait_for("the stick to count", || {
+    let until = Instant::now() + DEADLINE;
+    loop {
         let s = input.sample(0.0, &view()).stick;
-        (s.deadman && s.x_m.x == 1.0).then_some(())
-    });
+        if s.deadman && s.x_m.x == 1.0 {
+            return;
+        }
+        assert!(
+            Instant::now() < until,
+            "waited {DEADLINE:?} for the stick to count: {s:?}, {:?}",
+            input.status()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
 }
 
 // ---- Tests -------------------------------------------------------------------
@@ -640,6 +666,36 @@ fn a_reconnect_requires_a_fresh_deadman_press() {
     assert!(s == Stick::default(), "held through the reconnect: {s:?}");
     arm(&fake, &mut input);
     assert_eq!(input.status().state, LinkState::Live);
+}
+
+/// Protects against a power-up Hello left on the line before the host
+/// opened it passing for the answer to the host's own: the real answer,
+/// when late, would then look like a device restart and disarm the gate the
+/// operator had armed meanwhile.
+#[test]
+fn a_hello_from_before_the_open_is_not_taken_for_the_answer() {
+    let fake = FakeDevice::start();
+    let late = Duration::from_millis(300);
+    fake.answer_hellos_after(late);
+    let opened = Instant::now();
+    let (mut input, _haptics) = SerialJoystick::open(&fake.pts, &config()).unwrap().split();
+    arm(&fake, &mut input);
+    assert!(opened.elapsed() >= late, "armed before the device answered");
+    let answered = fake
+        .received()
+        .iter()
+        .find(|r| r.kind == HOST_HELLO)
+        .map(|r| r.at + late)
+        .expect("the host said hello");
+    wait_for("the device's answer to have been read", || {
+        (Instant::now() > answered + Duration::from_millis(100)).then_some(())
+    });
+    let s = input.sample(0.0, &view()).stick;
+    assert!(
+        s.deadman && s.x_m.x == 1.0,
+        "disarmed by the answer: {s:?}, {:?}",
+        input.status()
+    );
 }
 
 /// Points `link` at `target`, replacing it in one step, as udev does.

@@ -538,10 +538,18 @@ fn open_port(path: &Path, config: &SerialJoystickConfig) -> Result<TTYPort, Devi
             source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "the path is not UTF-8"),
         });
     };
-    serialport::new(name, config.baud)
+    let port = serialport::new(name, config.baud)
         .timeout(IO_TICK)
         .open_native()
-        .map_err(|e| port_error(path, e))
+        .map_err(|e| port_error(path, e))?;
+    // What the device sent before we opened is stale: its power-up
+    // DeviceHello, read after our HostHello, would pass for the answer to
+    // it, and the real answer would then look like a restart (and disarm
+    // the deadman gate the operator may have armed meanwhile).
+    if let Err(e) = port.clear(serialport::ClearBuffer::Input) {
+        tracing::debug!(joystick = %path.display(), error = %e, "cannot discard the port's stale input");
+    }
+    Ok(port)
 }
 
 /// A serial port error said so that the user knows what to do.
