@@ -377,19 +377,10 @@ fn arm(fake: &FakeDevice, input: &mut SerialInput) {
         (s.state == LinkState::WaitingForDeadman && s.position.is_some_and(|p| !p.buttons.deadman())).then_some(())
     });
     fake.set([0, 511], true);
-    let until = Instant::now() + DEADLINE;
-    loop {
+    wait_for("the stick to count", || {
         let s = input.sample(0.0, &view()).stick;
-        if s.deadman && s.x_m.x == 1.0 {
-            return;
-        }
-        assert!(
-            Instant::now() < until,
-            "waited {DEADLINE:?} for the stick to count: {s:?}, {:?}",
-            input.status()
-        );
-        std::thread::sleep(Duration::from_millis(2));
-    }
+        (s.deadman && s.x_m.x == 1.0).then_some(())
+    });
 }
 
 // ---- Tests -------------------------------------------------------------------

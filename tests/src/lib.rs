@@ -146,6 +146,27 @@ impl RawSession {
         }
     }
 
+    /// Every feedback until the robot closes the session (what came before
+    /// the close is read first), with `between` called before each read of
+    /// at most 20 ms; an error if it is still open after `within`.
+    pub async fn feedback_until_closed(
+        &self,
+        within: Duration,
+        mut between: impl FnMut(&RawSession) -> anyhow::Result<()>,
+    ) -> anyhow::Result<Vec<Feedback>> {
+        let deadline = std::time::Instant::now() + within;
+        let mut all = Vec::new();
+        loop {
+            anyhow::ensure!(std::time::Instant::now() < deadline, "the session outlived {within:?}");
+            between(self)?;
+            match self.feedback(Duration::from_millis(20)).await {
+                Ok(f) => all.push(f),
+                Err(_) if !self.is_open() => return Ok(all),
+                Err(_) => continue,
+            }
+        }
+    }
+
     /// Whether the connection is still up.
     pub fn is_open(&self) -> bool {
         self.session.connection.close_reason().is_none()

@@ -247,30 +247,17 @@ async fn ctrl_c_stops_the_robot_before_the_daemon_exits() -> anyhow::Result<()> 
     let status = Command::new("sh").args(["-c", &format!("kill -INT {pid}")]).status()?;
     anyhow::ensure!(status.success(), "cannot signal the child");
     // Keep pushing: the daemon must stop anyway.
-    let mut last = None;
-    let mut saw_shutdown = false;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "the daemon kept the session 10 s after Ctrl-C"
-        );
-        if let Err(e) = send(&raw) {
-            anyhow::ensure!(!raw.is_open(), "a command failed on an open session: {e}");
-        }
-        match raw.feedback(Duration::from_millis(20)).await {
-            Ok(f) => {
-                saw_shutdown |= f.status.has(Status::SHUTTING_DOWN);
-                last = Some(f);
+    let feedback = raw
+        .feedback_until_closed(Duration::from_secs(10), |raw| {
+            if let Err(e) = send(raw) {
+                anyhow::ensure!(!raw.is_open(), "a command failed on an open session: {e}");
             }
-            // Feedback that came before the close is read first: this is
-            // the end of it.
-            Err(_) if !raw.is_open() => break,
-            Err(_) => continue,
-        }
-    }
+            Ok(())
+        })
+        .await?;
+    let saw_shutdown = feedback.iter().any(|f| f.status.has(Status::SHUTTING_DOWN));
     let exit = child.0.wait()?;
-    let last = last.expect("feedback after Ctrl-C");
+    let last = feedback.last().expect("feedback after Ctrl-C");
     assert!(saw_shutdown, "no feedback said the daemon was shutting down");
     assert!(
         last.twist[0].abs() < 1e-3 && last.twist[1].abs() < 1e-3,

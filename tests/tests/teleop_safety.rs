@@ -411,17 +411,7 @@ async fn a_shutdown_brakes_and_its_last_feedbacks_all_say_at_rest() -> anyhow::R
     until(&robot, "cruising", MOTION_WAIT, |t| speed(t) > 0.3).await?;
 
     let stopping = tokio::spawn(robot.shutdown());
-    let mut feedback = Vec::new();
-    let deadline = Instant::now() + MOTION_WAIT;
-    loop {
-        anyhow::ensure!(Instant::now() < deadline, "the session outlived the shutdown");
-        match controller.feedback(Duration::from_millis(50)).await {
-            Ok(f) => feedback.push(f),
-            // What came before the close is read first: this is the end.
-            Err(_) if !controller.is_open() => break,
-            Err(_) => continue,
-        }
-    }
+    let feedback = controller.feedback_until_closed(MOTION_WAIT, |_| Ok(())).await?;
     stopping.await?.expect("loop ran");
     // Its commands fail once the session is closed.
     let _ = pusher.finish().await;
